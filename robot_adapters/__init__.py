@@ -1,4 +1,7 @@
-"""Robot adapters: one interface (``base.RobotAdapter``), one file per backend."""
+"""Robot adapters: one interface (``base.RobotAdapter``), one file per backend.
+
+Importing this package imports neither robosuite nor the xArm SDK; ``connect()`` does.
+"""
 
 from robot_adapters.base import (
     ACTION_DIM,
@@ -11,6 +14,10 @@ from robot_adapters.base import (
     SentCommand,
     TaskProgress,
 )
+from robot_adapters.fake import FakeAdapter, FakeConfig
+from robot_adapters.mujoco_sim import MujocoAdapter, MujocoConfig
+from robot_adapters.safety import SafetyLimits, clamp_command
+from robot_adapters.simulated_operator import OperatorProfile, SimulatedOperator
 
 __all__ = [
     "ACTION_DIM",
@@ -18,8 +25,16 @@ __all__ = [
     "AdapterError",
     "AdapterFault",
     "AdapterSpec",
+    "FakeAdapter",
+    "FakeConfig",
+    "MujocoAdapter",
+    "MujocoConfig",
     "NotConnected",
+    "OperatorProfile",
     "RobotAdapter",
+    "SafetyLimits",
     "SentCommand",
+    "SimulatedOperator",
     "TaskProgress",
+    "clamp_command",
 ]

@@ -287,6 +287,45 @@ def read_episode(path: Path) -> Episode:
     return Episode(header, columns, observation, footer, path, truncated_bytes=len(data) - offset)
 
 
+def read_header_footer(path: Path) -> tuple[EpisodeHeader, EpisodeFooter | None]:
+    """The header and footer of an episode without reading its ticks (seeks past tick blocks).
+
+    For listing many episodes fast (e.g. evaluation rollouts with camera images). The footer
+    counts only if it is the last complete record and its CRC holds; unlike ``read_episode``,
+    the CRCs of the skipped tick blocks are not checked.
+    """
+    size = path.stat().st_size
+    with open(path, "rb") as file:
+        records: list[tuple[int, int, int]] = []  # (offset of body, length, crc)
+        offset = 0
+        while size - offset >= _RECORD_HEAD.size:
+            file.seek(offset)
+            length, crc = _RECORD_HEAD.unpack(file.read(_RECORD_HEAD.size))
+            start = offset + _RECORD_HEAD.size
+            if length > _MAX_RECORD_BYTES or start + length > size:
+                break
+            records.append((start, length, crc))
+            offset = start + length
+
+        def decode(start: int, length: int, crc: int) -> dict[str, Any] | None:
+            file.seek(start)
+            body = file.read(length)
+            if zlib.crc32(body) != crc:
+                return None
+            record = unpackb(body, max_bytes=_MAX_RECORD_BYTES)
+            return record if isinstance(record, dict) else None
+
+        first = decode(*records[0]) if records else None
+        if first is None or first.pop("kind", None) != "header":
+            raise EpisodeFormatError(f"{path}: no readable header")
+        header = _header_from_wire(first)
+        last = decode(*records[-1]) if len(records) > 1 else None
+        footer = None
+        if last is not None and last.pop("kind", None) == "footer":
+            footer = EpisodeFooter(**last)
+    return header, footer
+
+
 def iter_episodes(directory: Path) -> Iterator[Episode]:
     """Every episode under ``directory`` (recursively), in path order."""
     for path in sorted(directory.rglob(f"*{EPISODE_SUFFIX}")):

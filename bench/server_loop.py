@@ -1,0 +1,293 @@
+"""Control-loop timing with the MuJoCo adapter, the real policy worker and one operator at 60 Hz.
+
+Runs the whole service as ``blendagger serve`` would (uvicorn + station in this process, the
+worker in its own process, the operator client in a third process streaming ``OperatorInput``
+at 60 Hz over the websocket), records ``--ticks`` ticks in episodes of ``--episode-ticks``, and
+prints: loop lateness p50/p99/max, ticks late by more than half a period, overruns, operator
+input-to-command latency p50/p99 (server receive -> ``adapter.command``), and the number of
+episode ticks without a policy action.
+
+    .venv/bin/python bench/server_loop.py --ticks 10000
+
+Without ``--checkpoint`` a ``cpu-small`` checkpoint is trained first from two scripted demos
+for 30 steps (inference cost does not depend on training length).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import textwrap
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from server.control_loop import TickObserver, TickStats
+from server.episode_format import EpisodeSource, read_episode
+
+_OPERATOR = textwrap.dedent(
+    """
+    import math, sys, threading, time
+    from websockets.sync.client import connect
+    from server.protocol import OperatorAction, OperatorCommand, OperatorInput, encode
+    url, rate_hz, duration_s = sys.argv[1], float(sys.argv[2]), float(sys.argv[3])
+    with connect(url, max_size=2**20) as ws:
+        threading.Thread(target=lambda: [None for _ in ws], daemon=True).start()  # drain snapshots
+        ws.send(encode(OperatorCommand(OperatorAction.CLAIM)))
+        start = time.monotonic()
+        seq = 0
+        while time.monotonic() - start < duration_s:
+            t = time.monotonic() - start
+            on = (t % 6.0) < 3.0  # 3 s intervening, 3 s hands off (zero input), repeat
+            a = 0.6 * math.sin(t) if on else 0.0
+            ws.send(encode(OperatorInput(seq=seq, twist=(a, -a, 0.5 * a, 0.0, 0.0, 0.0),
+                                         client_time_ms=time.time() * 1000.0)))
+            seq += 1
+            time.sleep(max(0.0, start + seq / rate_hz - time.monotonic()))
+    """
+)
+
+
+class Collector:
+    """Wraps the app's metrics observer and keeps every tick's stats (appends only)."""
+
+    def __init__(self, inner: TickObserver) -> None:
+        self.inner = inner
+        self.stats: list[TickStats] = []
+
+    def on_tick(self, stats: TickStats) -> None:
+        self.inner.on_tick(stats)
+        self.stats.append(stats)
+
+
+def free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def wait_port(port: int, timeout_s: float = 120.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.5):
+                return
+        except OSError:
+            time.sleep(0.2)
+    raise SystemExit(f"nothing listens on port {port}")
+
+
+def blendagger() -> list[str]:
+    exe = shutil.which("blendagger")
+    return [exe] if exe else [sys.executable, "-m", "server.cli"]
+
+
+def train_checkpoint(root: Path) -> Path:
+    from robot_adapters.experts import make_expert
+    from robot_adapters.mujoco_sim import MujocoAdapter, MujocoConfig
+    from server.settings import BrokerConfig, LoopConfig, StationConfig
+    from server.station import Station
+
+    adapter = MujocoAdapter(MujocoConfig(task="lift"))
+    adapter.connect()
+    config = StationConfig(
+        loop=LoopConfig(realtime=False),
+        broker=BrokerConfig(synchronous=True, replan_every=1),
+        recorder_dir=root / "demos",
+    )
+    with Station(config, adapter, make_expert(adapter)) as station:
+        for i in range(2):
+            station.run_episode(
+                episode_id=f"demo-{i}",
+                task="lift",
+                seed=i,
+                source=EpisodeSource.DEMO,
+                metadata={},
+                max_ticks=200,
+            )
+    out = root / "ckpt"
+    subprocess.run(
+        [
+            *blendagger(),
+            "train",
+            "--data",
+            str(root / "demos"),
+            "--out",
+            str(out),
+            "--preset",
+            "cpu-small",
+            "--steps",
+            "30",
+            "--no-progress",
+        ],
+        check=True,
+        capture_output=True,
+    )
+    return out
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--ticks", type=int, default=10_000)
+    parser.add_argument("--episode-ticks", type=int, default=1000)
+    parser.add_argument("--checkpoint", type=Path, default=None)
+    parser.add_argument("--input-hz", type=float, default=60.0)
+    parser.add_argument("--worker-threads", type=int, default=2)
+    parser.add_argument(
+        "--rt-priority", type=int, default=None, help="SCHED_FIFO priority of the loop thread"
+    )
+    args = parser.parse_args()
+    os.environ.setdefault("MUJOCO_GL", "egl")
+
+    import uvicorn
+
+    from policy_worker.client import RemotePolicy
+    from robot_adapters.mujoco_sim import MujocoAdapter, MujocoConfig
+    from server.app import create_app
+    from server.settings import LoopConfig, ServerSettings, StationConfig
+    from server.station import Station
+
+    root = Path(tempfile.mkdtemp(prefix="bench-server-loop-"))
+    checkpoint = args.checkpoint or train_checkpoint(root)
+    worker_port, port = free_port(), free_port()
+    worker = subprocess.Popen(
+        [
+            *blendagger(),
+            "worker",
+            "--checkpoint",
+            str(checkpoint),
+            "--port",
+            str(worker_port),
+            "--threads",
+            str(args.worker_threads),
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    operator: subprocess.Popen[bytes] | None = None
+    server: uvicorn.Server | None = None
+    try:
+        wait_port(worker_port)
+        sys.setswitchinterval(0.001)  # as blendagger serve does
+        collectors: list[Collector] = []
+        stations: list[Station] = []
+
+        def factory(observer: TickObserver) -> Station:
+            collector = Collector(observer)
+            collectors.append(collector)
+            horizon = args.episode_ticks + 100
+            station = Station(
+                StationConfig(
+                    recorder_dir=root / "episodes", loop=LoopConfig(realtime_priority=args.rt_priority)
+                ),
+                MujocoAdapter(MujocoConfig(task="lift", horizon_steps=horizon)),
+                RemotePolicy(f"ws://127.0.0.1:{worker_port}", timeout_s=2.0),
+                observer=collector,
+            )
+            stations.append(station)
+            return station
+
+        settings = ServerSettings(port=port, var_dir=root, staff_token="bench-staff-token-0123456789")
+        app = create_app(settings, factory)
+        server = uvicorn.Server(
+            uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", ws_max_size=64 * 1024)
+        )
+        threading.Thread(target=server.run, daemon=True).start()
+        while not stations or getattr(app.state, "station", None) is None:
+            time.sleep(0.1)
+        station = stations[0]
+        token = app.state.auth.create_operator_session("station-1", ttl_s=3600, label="bench").token
+        n_episodes = -(-args.ticks // args.episode_ticks)
+        duration_s = n_episodes * (args.episode_ticks / 30.0 + 5.0) + 10.0
+        operator = subprocess.Popen(
+            [
+                sys.executable,
+                "-c",
+                _OPERATOR,
+                f"ws://127.0.0.1:{port}/ws/operator?token={token}",
+                str(args.input_hz),
+                str(duration_s),
+            ],
+            env=dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1])),
+        )
+        while station.sessions.controller_id() is None:
+            time.sleep(0.05)
+        collector = collectors[0]
+        episode_stats: list[TickStats] = []
+        paths = []
+        for i in range(n_episodes):
+            station.start_episode(
+                episode_id=f"bench-{i}", task="lift", seed=i, source=EpisodeSource.COLLECTION, metadata={}
+            )
+            begin = len(collector.stats)
+            while station.snapshot().episode_tick < args.episode_ticks and station.episode_running:
+                time.sleep(0.05)
+            summary = station.stop_episode()
+            paths.append(summary.path)
+            episode_stats += [s for s in collector.stats[begin:] if s.in_episode]
+            print(
+                f"episode {i}: {summary.n_ticks} ticks, {summary.policy_unavailable_ticks} without policy",
+                flush=True,
+            )
+        station.sync_recorder()
+    finally:
+        if operator is not None:
+            operator.terminate()
+        if server is not None:
+            server.should_exit = True
+            time.sleep(1.5)
+        worker.terminate()
+        worker.wait(timeout=10)
+
+    episodes = [read_episode(p) for p in paths]
+    period_s = 1 / 30
+    stats = episode_stats[: args.ticks]
+    lateness_ms = np.array([max(0.0, s.lateness_s) for s in stats]) * 1000.0
+    work_ms = np.array([s.work_s for s in stats]) * 1000.0
+    inputs_ms = np.array([s.input_to_command_s for s in stats if s.input_to_command_s is not None]) * 1000.0
+    n_ticks = sum(e.n_ticks for e in episodes)
+    no_policy = sum(int((~e.columns["policy_available"]).sum()) for e in episodes)
+    human = sum(int(e.columns["human_present"].sum()) for e in episodes)
+    policy_ms = np.array([s.policy_latency_s for s in stats if s.policy_latency_s is not None]) * 1000.0
+    print(
+        f"\nloop ticks measured: {len(stats)} (episode ticks recorded: {n_ticks}, "
+        f"with operator input: {human})"
+    )
+    print(
+        f"lateness ms   p50 {np.percentile(lateness_ms, 50):.3f}  p99 {np.percentile(lateness_ms, 99):.3f}  "
+        f"max {lateness_ms.max():.3f}"
+    )
+    print(
+        f"ticks late > half a period ({period_s * 500:.1f} ms): {int((lateness_ms > period_s * 500).sum())}; "
+        f"overruns/missed: {sum(int(s.overrun) + s.missed_ticks for s in stats)}"
+    )
+    print(
+        f"tick work ms  p50 {np.percentile(work_ms, 50):.3f}  p99 {np.percentile(work_ms, 99):.3f}  "
+        f"max {work_ms.max():.3f}"
+    )
+    if inputs_ms.size:
+        print(
+            f"operator input -> command ms  p50 {np.percentile(inputs_ms, 50):.2f}  "
+            f"p99 {np.percentile(inputs_ms, 99):.2f}  (n={inputs_ms.size})"
+        )
+    if policy_ms.size:
+        print(
+            f"policy chunk latency ms  p50 {np.percentile(policy_ms, 50):.1f}  "
+            f"p99 {np.percentile(policy_ms, 99):.1f}"
+        )
+    print(f"episode ticks without a policy action: {no_policy}")
+    shutil.rmtree(root, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

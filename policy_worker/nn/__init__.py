@@ -1,0 +1,1 @@
+"""Torch building blocks of the diffusion policy (imported only by torch-side modules)."""

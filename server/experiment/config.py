@@ -1,0 +1,222 @@
+"""Experiment configuration (frozen, validated) and the three profiles: smoke, cpu, paper."""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any, Final
+
+from server.arbitration import MODE_FROM_NAME, TrainingTarget
+
+
+class ExperimentConfigError(ValueError):
+    """An experiment configuration that cannot run; the message lists valid choices."""
+
+
+@dataclass(frozen=True)
+class MethodSpec:
+    """One data lineage: an arbitration mode and the training target it records."""
+
+    name: str
+    mode: str
+    training_target: str = TrainingTarget.BLENDED.value
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODE_FROM_NAME:
+            valid = ", ".join(sorted(MODE_FROM_NAME))
+            raise ExperimentConfigError(f"method {self.name!r}: unknown mode {self.mode!r}; valid: {valid}")
+        targets = [t.value for t in TrainingTarget]
+        if self.training_target not in targets:
+            raise ExperimentConfigError(f"training_target must be one of {targets}")
+        if not self.name or "/" in self.name:
+            raise ExperimentConfigError(f"bad method name {self.name!r}")
+
+
+def method_from_name(name: str) -> MethodSpec:
+    """``blendagger``, ``hg_dagger``, any ablation mode, or ``human_action_targets``."""
+    if name == "human_action_targets":
+        return MethodSpec(name, "blendagger", TrainingTarget.HUMAN.value)
+    return MethodSpec(name, name)
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    """Everything one experiment needs. Sizes follow the paper under the ``paper`` profile."""
+
+    task: str
+    methods: tuple[MethodSpec, ...]
+    rounds: int
+    episodes_per_round: int
+    eval_rollouts: int
+    n_demos: int
+    training_seeds: tuple[int, ...] = (0,)
+    operator_preset: str = "expert"
+    policy_preset: str = "cpu-small"
+    base_train_steps: int = 2000
+    finetune_steps: int | None = None  # None: the preset's fine-tune epochs
+    max_episode_ticks: int = 450  # 15 s at 30 Hz
+    eval_workers: int = 2
+    dr_setting: str = "sim"
+    seed: int = 0
+    batch_size: int | None = None  # None: the preset's
+    profile: str = "custom"
+
+    def __post_init__(self) -> None:
+        if not self.methods:
+            raise ExperimentConfigError("an experiment needs at least one method")
+        names = [m.name for m in self.methods]
+        if len(set(names)) != len(names):
+            raise ExperimentConfigError(f"method names must be unique: {names}")
+        for label, value in (
+            ("rounds", self.rounds),
+            ("episodes_per_round", self.episodes_per_round),
+            ("eval_rollouts", self.eval_rollouts),
+            ("n_demos", self.n_demos),
+            ("base_train_steps", self.base_train_steps),
+            ("max_episode_ticks", self.max_episode_ticks),
+            ("eval_workers", self.eval_workers),
+        ):
+            if value < 1:
+                raise ExperimentConfigError(f"{label} must be >= 1, got {value}")
+        if not self.training_seeds:
+            raise ExperimentConfigError("training_seeds must name at least one seed")
+        if self.dr_setting not in ("sim", "real"):
+            raise ExperimentConfigError("dr_setting must be 'sim' or 'real'")
+
+    def to_json(self) -> dict[str, Any]:
+        data = asdict(self)
+        data["methods"] = [asdict(m) for m in self.methods]
+        data["training_seeds"] = list(self.training_seeds)
+        return data
+
+    @staticmethod
+    def from_json(data: dict[str, Any]) -> ExperimentConfig:
+        data = dict(data)
+        data["methods"] = tuple(
+            MethodSpec(**m) if isinstance(m, dict) else method_from_name(str(m)) for m in data["methods"]
+        )
+        data["training_seeds"] = tuple(data.get("training_seeds", (0,)))
+        try:
+            return ExperimentConfig(**data)
+        except TypeError as exc:
+            raise ExperimentConfigError(f"bad experiment config: {exc}") from exc
+
+
+PAPER_METHODS: Final = ("blendagger", "hg_dagger")
+ABLATION_METHODS: Final = (
+    "without_uncertainty",
+    "without_similarity",
+    "without_magnitude",
+    "only_uncertainty",
+    "only_similarity",
+    "only_magnitude",
+    "fixed_alpha",
+    "human_action_targets",
+)
+
+
+def _methods(names: tuple[str, ...]) -> tuple[MethodSpec, ...]:
+    return tuple(method_from_name(n) for n in names)
+
+
+def profile(name: str, task: str = "lift", methods: tuple[str, ...] = PAPER_METHODS) -> ExperimentConfig:
+    """The named profile for ``task``.
+
+    * ``smoke``: the whole pipeline on tiny settings (a few minutes; run in CI).
+    * ``cpu``: meaningful results on a 2-core machine in about two hours per task.
+    * ``paper``: the paper's sizes (50 demos, 5 rounds, 10 episodes, 100 rollouts, 3 seeds).
+    """
+    match name:
+        case "smoke":
+            return ExperimentConfig(
+                task=task,
+                methods=_methods(methods),
+                rounds=1,
+                episodes_per_round=2,
+                eval_rollouts=2,
+                n_demos=3,
+                base_train_steps=60,
+                finetune_steps=20,
+                max_episode_ticks=90,
+                eval_workers=2,
+                batch_size=16,
+                profile="smoke",
+            )
+        case "cpu":
+            return ExperimentConfig(
+                task=task,
+                methods=_methods(methods),
+                rounds=3,
+                episodes_per_round=5,
+                eval_rollouts=20,
+                n_demos=20,
+                base_train_steps=3000,
+                finetune_steps=800,
+                max_episode_ticks=450,
+                eval_workers=2,
+                profile="cpu",
+            )
+        case "paper":
+            return ExperimentConfig(
+                task=task,
+                methods=_methods(methods),
+                rounds=5,
+                episodes_per_round=10,
+                eval_rollouts=100,
+                n_demos=50,
+                training_seeds=(0, 1, 2),
+                base_train_steps=50_000,
+                finetune_steps=None,
+                max_episode_ticks=900,
+                eval_workers=8,
+                profile="paper",
+            )
+    raise ExperimentConfigError(f"unknown profile {name!r}; valid: smoke, cpu, paper")
+
+
+def load_config(path: Path) -> ExperimentConfig:
+    """A TOML or JSON file: either a full config, or ``profile = "cpu"`` plus overrides."""
+    text = path.read_text()
+    data: dict[str, Any] = tomllib.loads(text) if path.suffix == ".toml" else json.loads(text)
+    if data.get("profile") in ("smoke", "cpu", "paper"):
+        base = profile(str(data.pop("profile")), str(data.pop("task", "lift")))
+        if "methods" in data:
+            methods = data["methods"]
+            data["methods"] = tuple(
+                MethodSpec(**m) if isinstance(m, dict) else method_from_name(str(m)) for m in methods
+            )
+        if "training_seeds" in data:
+            data["training_seeds"] = tuple(data["training_seeds"])
+        try:
+            return replace(base, **data)
+        except TypeError as exc:
+            raise ExperimentConfigError(f"bad override in {path}: {exc}") from exc
+    return ExperimentConfig.from_json(data)
+
+
+@dataclass(frozen=True)
+class SeedPlan:
+    """Disjoint seed ranges, so evaluation never sees a start used for demos or collection."""
+
+    base: int = 0
+    demo_offset: int = 0
+    collection_offset: int = 100_000
+    evaluation_offset: int = 900_000
+    stride: int = 1_000  # per round
+
+    def demo_seeds(self, n: int) -> list[int]:
+        return [self.base + self.demo_offset + i for i in range(n)]
+
+    def collection_seeds(self, round_index: int, n: int) -> list[int]:
+        """The same starts for every method in a round (a paired comparison)."""
+        if n > self.stride:
+            raise ExperimentConfigError(f"at most {self.stride} episodes per round")
+        start = self.base + self.collection_offset + round_index * self.stride
+        return [start + i for i in range(n)]
+
+    def evaluation_seeds(self, n: int) -> list[int]:
+        """The same held-out starts for every checkpoint."""
+        start = self.base + self.evaluation_offset
+        return [start + i for i in range(n)]

@@ -1,0 +1,319 @@
+"""The experiment runner: the paper's comparison, unattended, resumable.
+
+Folder layout (``out/``)::
+
+    config.json                      the ExperimentConfig (a resume must match it)
+    ledger.json                      completed steps and their results (atomic writes)
+    demos/                           scripted base demonstrations (EpisodeSource.DEMO)
+    base/checkpoint/                 the base policy
+    base/evaluation/                 its evaluation rollouts (round 0, shared by every method)
+    methods/<m>/round_<r>/episodes/  collection episodes of method m, round r (its own lineage)
+    methods/<m>/round_<r>/seed_<s>/checkpoint/   fine-tuned from base/checkpoint with seed s
+    methods/<m>/round_<r>/seed_<s>/evaluation/   its evaluation rollouts
+    report/                          report.md, figures, results.json
+
+A step whose key is in the ledger is skipped on resume; inside a step, finished episodes are
+kept and only missing ones run again. Fine-tuning round r of method m reads the demos and that
+method's rounds 1..r and nothing else; the checkpoint fine-tuned with the first training seed
+collects the next round (as in the paper).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+from server.experiment.config import ExperimentConfig, ExperimentConfigError, MethodSpec, SeedPlan
+
+log = logging.getLogger(__name__)
+
+Progress = Callable[[str], None]
+
+
+class ExperimentError(RuntimeError):
+    """An experiment that cannot go on; the message says what to do."""
+
+
+@dataclass
+class Ledger:
+    """Completed steps, persisted atomically after every step."""
+
+    path: Path
+    steps: dict[str, Any] = field(default_factory=dict)
+
+    @staticmethod
+    def open(path: Path) -> Ledger:
+        if path.exists():
+            return Ledger(path, json.loads(path.read_text())["steps"])
+        return Ledger(path)
+
+    def done(self, key: str) -> bool:
+        return key in self.steps
+
+    def record(self, key: str, value: Any) -> None:
+        self.steps[key] = value
+        tmp = self.path.with_suffix(".tmp")
+        tmp.write_text(json.dumps({"steps": self.steps}, indent=1, default=str))
+        os.replace(tmp, self.path)
+
+
+@dataclass(frozen=True)
+class Paths:
+    root: Path
+
+    @property
+    def demos(self) -> Path:
+        return self.root / "demos"
+
+    @property
+    def base_checkpoint(self) -> Path:
+        return self.root / "base" / "checkpoint"
+
+    @property
+    def base_evaluation(self) -> Path:
+        return self.root / "base" / "evaluation"
+
+    def round_dir(self, method: MethodSpec, round_index: int) -> Path:
+        return self.root / "methods" / method.name / f"round_{round_index}"
+
+    def episodes(self, method: MethodSpec, round_index: int) -> Path:
+        return self.round_dir(method, round_index) / "episodes"
+
+    def checkpoint(self, method: MethodSpec, round_index: int, seed: int) -> Path:
+        return self.round_dir(method, round_index) / f"seed_{seed}" / "checkpoint"
+
+    def evaluation(self, method: MethodSpec, round_index: int, seed: int) -> Path:
+        return self.round_dir(method, round_index) / f"seed_{seed}" / "evaluation"
+
+    def lineage_data(self, method: MethodSpec, round_index: int) -> tuple[Path, ...]:
+        """What fine-tuning round ``round_index`` of ``method`` trains on."""
+        return (self.demos, *(self.episodes(method, r) for r in range(1, round_index + 1)))
+
+
+class ExperimentRunner:
+    """Runs (or resumes) one experiment in ``out``."""
+
+    def __init__(
+        self,
+        config: ExperimentConfig,
+        out: Path,
+        *,
+        database_url: str | None = None,
+        progress: Progress | None = None,
+        command: str = "",
+    ) -> None:
+        self.config = config
+        self.paths = Paths(out)
+        self.seeds = SeedPlan(base=config.seed)
+        self.database_url = database_url
+        self.command = command
+        self._progress = progress or (lambda message: log.info("%s", message))
+        self._t0 = time.monotonic()
+
+    def say(self, message: str) -> None:
+        self._progress(f"[{time.monotonic() - self._t0:7.0f} s] {message}")
+
+    # ------------------------------------------------------------------ pipeline
+
+    def run(self) -> Path:
+        """Every step not yet done; returns the report path."""
+        root = self.paths.root
+        root.mkdir(parents=True, exist_ok=True)
+        self._check_config(root / "config.json")
+        ledger = Ledger.open(root / "ledger.json")
+        cfg = self.config
+        self._step(ledger, "demos", self._record_demos)
+        self._step(ledger, "base/train", self._train_base)
+        self._step(ledger, "base/evaluate", self._evaluate_base)
+        for method in cfg.methods:
+            for r in range(1, cfg.rounds + 1):
+                self._step(ledger, f"{method.name}/round_{r}/collect", partial(self._collect, method, r))
+                for seed in cfg.training_seeds:
+                    key = f"{method.name}/round_{r}/seed_{seed}"
+                    self._step(ledger, f"{key}/fine_tune", partial(self._fine_tune, method, r, seed))
+                    self._step(ledger, f"{key}/evaluate", partial(self._evaluate, method, r, seed))
+        report = self._analyze(ledger)
+        self._record_database(ledger)
+        self.say(f"done: {report}")
+        return report
+
+    def _check_config(self, path: Path) -> None:
+        wanted = self.config.to_json()
+        if path.exists():
+            existing = json.loads(path.read_text())
+            if existing != wanted:
+                raise ExperimentError(
+                    f"{path.parent} holds another experiment's config; resume with the same config "
+                    "or choose a new --out folder"
+                )
+        else:
+            path.write_text(json.dumps(wanted, indent=2))
+
+    def _step(self, ledger: Ledger, key: str, action: Callable[[], Any]) -> None:
+        if ledger.done(key):
+            return
+        self.say(f"{key} ...")
+        started = time.monotonic()
+        result = action()
+        ledger.record(key, {"result": result, "seconds": round(time.monotonic() - started, 1)})
+        self.say(f"{key} done in {time.monotonic() - started:.0f} s")
+
+    # ------------------------------------------------------------------ steps
+
+    def _record_demos(self) -> dict[str, Any]:
+        from robot_adapters.demos import record_demos
+
+        cfg = self.config
+        existing = sorted(self.paths.demos.glob("*.episode")) if self.paths.demos.exists() else []
+        if len(existing) < cfg.n_demos:
+            record_demos(cfg.task, cfg.n_demos, self.paths.demos, seed=self.seeds.demo_seeds(1)[0])
+        paths = sorted(self.paths.demos.glob("*.episode"))
+        if len(paths) < cfg.n_demos:
+            raise ExperimentError(f"recorded {len(paths)} demos, wanted {cfg.n_demos}")
+        return {"n_demos": len(paths)}
+
+    def _train_kwargs(self) -> dict[str, Any]:
+        return {"batch_size": self.config.batch_size} if self.config.batch_size else {}
+
+    def _train_base(self) -> dict[str, Any]:
+        from policy_worker.training import base_config, train_policy
+
+        cfg = self.config
+        config = base_config(
+            cfg.policy_preset,
+            (self.paths.demos,),
+            self.paths.base_checkpoint,
+            num_steps=cfg.base_train_steps,
+            seed=cfg.training_seeds[0],
+            resume=True,
+            torch_threads=2,
+            **self._train_kwargs(),
+        )
+        checkpoint = train_policy(config)
+        return {"checkpoint": str(checkpoint), "checkpoint_id": _checkpoint_id(checkpoint)}
+
+    def _evaluate_into(
+        self, checkpoint: Path, out: Path, prefix: str, metadata: dict[str, Any]
+    ) -> dict[str, Any]:
+        from server.experiment.evaluate import evaluate_checkpoint
+
+        cfg = self.config
+        summary = evaluate_checkpoint(
+            checkpoint,
+            cfg.task,
+            self.seeds.evaluation_seeds(cfg.eval_rollouts),
+            cfg.max_episode_ticks,
+            cfg.eval_workers,
+            out,
+            prefix,
+            metadata,
+        )
+        self.say(f"{prefix}: success {summary.success_rate:.2f}, subtasks {summary.subtask_rates}")
+        return summary.to_json()
+
+    def _evaluate_base(self) -> dict[str, Any]:
+        metadata = {"method": "base", "round": 0, "training_seed": self.config.training_seeds[0]}
+        return self._evaluate_into(
+            self.paths.base_checkpoint, self.paths.base_evaluation, "eval-base", metadata
+        )
+
+    def _collect_checkpoint(self, method: MethodSpec, round_index: int) -> Path:
+        if round_index == 1:
+            return self.paths.base_checkpoint
+        return self.paths.checkpoint(method, round_index - 1, self.config.training_seeds[0])
+
+    def _collect(self, method: MethodSpec, round_index: int) -> dict[str, Any]:
+        from server.experiment.collect import collect_episodes
+
+        cfg = self.config
+        seeds = self.seeds.collection_seeds(round_index, cfg.episodes_per_round)
+        checkpoint = self._collect_checkpoint(method, round_index)
+        metadata = {"method": method.name, "round": round_index, "checkpoint": str(checkpoint)}
+        summaries = collect_episodes(
+            task=cfg.task,
+            checkpoint=checkpoint,
+            method=method,
+            seeds=seeds,
+            out_dir=self.paths.episodes(method, round_index),
+            max_ticks=cfg.max_episode_ticks,
+            operator_preset=cfg.operator_preset,
+            metadata=metadata,
+            id_prefix=f"{method.name}-r{round_index}",
+        )
+        return {"checkpoint": str(checkpoint), "seeds": seeds, "episodes": summaries}
+
+    def _fine_tune(self, method: MethodSpec, round_index: int, seed: int) -> dict[str, Any]:
+        from policy_worker.training import fine_tune
+
+        cfg = self.config
+        data = self.paths.lineage_data(method, round_index)
+        checkpoint = fine_tune(
+            self.paths.base_checkpoint,
+            data,
+            self.paths.checkpoint(method, round_index, seed),
+            num_steps=cfg.finetune_steps,
+            dr_setting=cfg.dr_setting,
+            seed=seed,
+            resume=True,
+            torch_threads=2,
+            **self._train_kwargs(),
+        )
+        return {
+            "checkpoint": str(checkpoint),
+            "checkpoint_id": _checkpoint_id(checkpoint),
+            "base_checkpoint_id": _checkpoint_info(checkpoint).get("base_checkpoint_id"),
+            "data_dirs": [str(d) for d in data],
+        }
+
+    def _evaluate(self, method: MethodSpec, round_index: int, seed: int) -> dict[str, Any]:
+        metadata = {"method": method.name, "round": round_index, "training_seed": seed}
+        return self._evaluate_into(
+            self.paths.checkpoint(method, round_index, seed),
+            self.paths.evaluation(method, round_index, seed),
+            f"eval-{method.name}-r{round_index}-t{seed}",
+            metadata,
+        )
+
+    # ------------------------------------------------------------------ outputs
+
+    def _analyze(self, ledger: Ledger) -> Path:
+        from server.analysis.pipeline import analyze_folders
+
+        written = analyze_folders(
+            self.paths.root / "methods",
+            self.paths.root / "report",
+            training=(self.paths.demos, self.paths.base_evaluation),  # demos: training states
+            notes={"command": self.command, "profile": self.config.profile, "task": self.config.task},
+        )
+        ledger.record("report", {"result": str(written.report), "seconds": 0})
+        return Path(written.report)
+
+    def _record_database(self, ledger: Ledger) -> None:
+        if self.database_url is None:
+            return
+        from server.experiment.records import record_experiment
+
+        record_experiment(self.database_url, self.config, self.paths.root, ledger.steps)
+
+
+def _checkpoint_info(checkpoint: Path) -> dict[str, Any]:
+    from policy_worker.checkpoint import read_checkpoint_config
+
+    info: dict[str, Any] = read_checkpoint_config(checkpoint).get("info", {})
+    return info
+
+
+def _checkpoint_id(checkpoint: Path) -> str:
+    from policy_worker.checkpoint import read_checkpoint_config
+
+    return str(read_checkpoint_config(checkpoint).get("checkpoint_id", ""))
+
+
+__all__ = ["ExperimentConfigError", "ExperimentError", "ExperimentRunner", "Ledger", "Paths"]

@@ -1,0 +1,64 @@
+"""Fixtures of the browser tests: one live server and one headless Chromium per session.
+
+The tests skip, saying why, when Playwright or Debian's chromium is missing (``./dev test``
+installs chromium where it can: ``apt-get install -y chromium``).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from tests.browser.harness import chromium_path
+
+ARTIFACTS = Path(__file__).resolve().parents[2] / "artifacts" / "browser"
+
+
+def _skip_reason() -> str | None:
+    if importlib.util.find_spec("playwright") is None:
+        return "the playwright package is not installed (pip install playwright; no browser download needed)"
+    if chromium_path() is None:
+        return "Debian's chromium is not installed (apt-get install -y chromium)"
+    if importlib.util.find_spec("robosuite") is None:
+        return "robosuite is not installed (the MuJoCo adapter needs it)"
+    return None
+
+
+@pytest.fixture(scope="session")
+def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
+    reason = _skip_reason()
+    if reason:
+        pytest.skip(reason)
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from tests.browser.harness import live_server
+
+    with live_server(tmp_path_factory.mktemp("browser-var")) as server:
+        yield server
+
+
+@pytest.fixture(scope="session")
+def browser(live: Any) -> Iterator[Any]:
+    from tests.browser.harness import chromium
+
+    with chromium() as b:
+        yield b
+
+
+@pytest.fixture
+def context(browser: Any) -> Iterator[Any]:
+    ctx = browser.new_context(viewport={"width": 1400, "height": 900})
+    try:
+        yield ctx
+    finally:
+        ctx.close()
+
+
+@pytest.fixture
+def artifacts() -> Path:
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    return ARTIFACTS

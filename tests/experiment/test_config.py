@@ -1,0 +1,57 @@
+"""Experiment configuration: profiles, validation, seed plan."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from server.experiment.config import (
+    ExperimentConfig,
+    ExperimentConfigError,
+    SeedPlan,
+    load_config,
+    method_from_name,
+    profile,
+)
+
+
+def test_profiles_have_the_papers_sizes():
+    paper = profile("paper", "lift")
+    assert (paper.n_demos, paper.rounds, paper.episodes_per_round, paper.eval_rollouts) == (50, 5, 10, 100)
+    assert paper.training_seeds == (0, 1, 2)
+    smoke = profile("smoke")
+    assert smoke.rounds == 1 and smoke.episodes_per_round <= 2
+    with pytest.raises(ExperimentConfigError, match="smoke, cpu, paper"):
+        profile("huge")
+
+
+def test_methods_and_validation():
+    assert method_from_name("human_action_targets").training_target == "human"
+    assert method_from_name("hg_dagger").mode == "hg_dagger"
+    with pytest.raises(ExperimentConfigError, match="blendagger"):
+        method_from_name("no_such_mode")
+    with pytest.raises(ExperimentConfigError):
+        profile("smoke", methods=("blendagger", "blendagger"))
+
+
+def test_config_json_round_trip_and_overrides(tmp_path):
+    config = profile("cpu", "door", ("blendagger", "hg_dagger", "human_action_targets"))
+    assert ExperimentConfig.from_json(json.loads(json.dumps(config.to_json()))) == config
+    path = tmp_path / "exp.toml"
+    path.write_text('profile = "smoke"\ntask = "door"\nrounds = 2\nmethods = ["blendagger", "fixed_alpha"]\n')
+    loaded = load_config(path)
+    assert loaded.task == "door" and loaded.rounds == 2
+    assert [m.name for m in loaded.methods] == ["blendagger", "fixed_alpha"]
+    path.write_text('profile = "smoke"\nnonsense = 1\n')
+    with pytest.raises(ExperimentConfigError):
+        load_config(path)
+
+
+def test_seed_ranges_are_disjoint():
+    plan = SeedPlan()
+    demos = set(plan.demo_seeds(50))
+    collection = {s for r in range(1, 6) for s in plan.collection_seeds(r, 10)}
+    evaluation = set(plan.evaluation_seeds(100))
+    assert not demos & collection and not demos & evaluation and not collection & evaluation
+    assert plan.collection_seeds(1, 3) == plan.collection_seeds(1, 3)  # same starts for every method
