@@ -18,6 +18,7 @@ advances as it does on a real robot that holds.
 
 from __future__ import annotations
 
+import logging
 import os
 import threading
 from dataclasses import dataclass, field
@@ -89,6 +90,18 @@ class MujocoConfig:
             raise ValueError("observation_keys must not be empty")
 
 
+def _drop_unused_part_warning(record: logging.LogRecord) -> bool:
+    return "does not have this component" not in record.getMessage()
+
+
+def _quiet_robosuite() -> None:
+    """robosuite warns once per unused controller part (legs, head, base...) of a fixed-base arm
+    at every ``make``; the warnings say nothing about our setup and drown the service's output."""
+    logger = logging.getLogger("robosuite_logs")
+    if _drop_unused_part_warning not in logger.filters:
+        logger.addFilter(_drop_unused_part_warning)
+
+
 class MujocoAdapter(RobotAdapter):
     """A robosuite environment behind the adapter interface. One control step per ``command``."""
 
@@ -123,6 +136,7 @@ class MujocoAdapter(RobotAdapter):
             if self.config.cameras:
                 os.environ.setdefault("MUJOCO_GL", "egl")
             self.task = task_def(self.config.task)
+            _quiet_robosuite()
             self.env = _make_env(self.config, self.task)
             lo = self.config.workspace_min_m or self.task.workspace_min_m
             hi = self.config.workspace_max_m or self.task.workspace_max_m

@@ -22,7 +22,7 @@ import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import Future
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -30,7 +30,7 @@ import numpy as np
 import numpy.typing as npt
 
 from robot_adapters.base import AdapterError, RobotAdapter
-from server.arbitration import ArbitrationState, arbitrate, mode_from_name
+from server.arbitration import ArbitrationState, TrainingTarget, arbitrate, mode_from_name
 from server.chunk_broker import ChunkBroker
 from server.episode_format import EpisodeFooter, EpisodeHeader, TickRecord
 from server.operator_session import OperatorSessions
@@ -214,6 +214,13 @@ class ControlLoop:
             raise ControlLoopError("cannot switch the arbitration mode during an episode; stop it first")
         self.mode = mode_from_name(name)
         self._state = ArbitrationState.initial(self.config.arbitration.groups)
+
+    def set_training_target(self, target: TrainingTarget) -> None:
+        """Record the blended (default) or the human's action as the training target."""
+        if self.episode is not None:
+            raise ControlLoopError("cannot switch the training target during an episode; stop it first")
+        arbitration = replace(self.config.arbitration, training_target=target)
+        self.config = replace(self.config, arbitration=arbitration)
 
     def emergency_stop(self) -> None:
         self.estopped = True

@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from robot_adapters.base import AdapterError, RobotAdapter
-from server.arbitration import mode_from_name
+from server.arbitration import TrainingTarget, mode_from_name
 from server.chunk_broker import ChunkBroker
 from server.control_loop import ControlLoop, ControlLoopError, EpisodeSummary, TickObserver
 from server.episode_format import EpisodeHeader, EpisodeSource
@@ -211,6 +211,18 @@ class Station:
     def set_mode(self, name: str) -> None:
         mode_from_name(name)  # a clear error with the valid names, before touching the loop
         self._call(lambda loop: loop.set_mode(name))
+
+    def set_training_target(self, target: str) -> None:
+        """``blended`` (default) or ``human`` (the paper's "human action targets" ablation)."""
+        try:
+            value = TrainingTarget(target)
+        except ValueError:
+            valid = ", ".join(t.value for t in TrainingTarget)
+            raise StationError(f"unknown training target {target!r}; valid: {valid}") from None
+        self._call(lambda loop: loop.set_training_target(value))
+        self.config = replace(
+            self.config, arbitration=replace(self.config.arbitration, training_target=value)
+        )
 
     def emergency_stop(self) -> None:
         """Stop the robot now. The lease is revoked; the running episode ends ("emergency_stop")."""

@@ -43,6 +43,8 @@ class StationControl(Protocol):
 
     def set_mode(self, name: str) -> None: ...
 
+    def set_training_target(self, target: str) -> None: ...
+
 
 def get_lab(request: Request) -> LabContext:
     lab: LabContext | None = getattr(request.app.state, "lab", None)

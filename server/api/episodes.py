@@ -88,6 +88,7 @@ def start_episode(round_id: int, body: EpisodeStart, session: SessionDep, statio
     }
     try:
         station.set_mode(lineage.mode)
+        station.set_training_target(lineage.training_target)
         station.start_episode(
             episode_id=episode_id,
             task=experiment.task,

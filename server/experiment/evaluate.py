@@ -29,7 +29,6 @@ class EvaluationJob:
     out_dir: Path
     id_prefix: str
     metadata: dict[str, Any] = field(default_factory=dict)
-    torch_threads: int = 1
 
 
 def _result_from_file(path: Path, seed: int) -> RolloutResult:
@@ -44,9 +43,6 @@ def _result_from_file(path: Path, seed: int) -> RolloutResult:
 
 
 def _run_share(job: EvaluationJob) -> tuple[list[RolloutResult], int]:
-    import torch
-
-    torch.set_num_threads(job.torch_threads)
     results: list[RolloutResult] = []
     todo = []
     for seed in job.seeds:

@@ -193,7 +193,7 @@ class ExperimentRunner:
             num_steps=cfg.base_train_steps,
             seed=cfg.training_seeds[0],
             resume=True,
-            torch_threads=2,
+            torch_threads=1,  # 2 threads on a shared 2-core CPU run ~10x slower
             **self._train_kwargs(),
         )
         checkpoint = train_policy(config)
@@ -262,7 +262,7 @@ class ExperimentRunner:
             dr_setting=cfg.dr_setting,
             seed=seed,
             resume=True,
-            torch_threads=2,
+            torch_threads=1,  # 2 threads on a shared 2-core CPU run ~10x slower
             **self._train_kwargs(),
         )
         return {

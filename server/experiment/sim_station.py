@@ -52,10 +52,13 @@ def make_station(
     clock: SimClock,
 ) -> Any:
     """A started ``Station`` with the MuJoCo adapter and the in-process diffusion policy."""
+    import torch
+
     from policy_worker.local_policy import LocalDiffusionPolicy
     from robot_adapters.mujoco_sim import MujocoAdapter, MujocoConfig
     from server.station import Station
 
+    torch.set_num_threads(1)  # batch-1 inference; more threads only contend on a shared CPU
     policy = LocalDiffusionPolicy.from_checkpoint(checkpoint, seed=seed)
     adapter = MujocoAdapter(MujocoConfig(task=task))
     config = station_config(mode, training_target, recorder_dir)

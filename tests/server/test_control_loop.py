@@ -235,3 +235,23 @@ def test_loop_is_never_blocked_by_slow_inference(tmp_path: Path) -> None:
     lateness = episode.columns["lateness_s"]
     assert np.median(lateness) < 0.005
     assert episode.columns["policy_available"].mean() > 0.95
+
+
+def test_training_target_switches_between_episodes_only(tmp_path: Path) -> None:
+    from server.arbitration import TrainingTarget
+    from server.control_loop import ControlLoopError
+
+    station = Station(fast_config(tmp_path), FakeAdapter(), ScriptedPolicy())
+    station.start()
+    try:
+        station.set_training_target("human")
+        assert station.config.arbitration.training_target is TrainingTarget.HUMAN
+        assert station.loop.config.arbitration.training_target is TrainingTarget.HUMAN
+        with pytest.raises(StationError, match="blended"):
+            station.set_training_target("nonsense")
+        start(station, "t1")
+        with pytest.raises((StationError, ControlLoopError)):
+            station.set_training_target("blended")
+        station.stop_episode()
+    finally:
+        station.close()

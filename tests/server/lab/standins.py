@@ -141,6 +141,7 @@ class StandInStation:
         self.ticks_per_episode = ticks_per_episode
         self.mode = "blendagger"
         self.modes_set: list[str] = []
+        self.training_target = "blended"
         self.started: list[dict[str, Any]] = []
         self.refuse_start: str | None = None  # a reason: the next start_episode raises
         self._writer: EpisodeWriter | None = None
@@ -158,6 +159,11 @@ class StandInStation:
             raise StandInStationError("cannot change the mode during an episode")
         self.mode = name
         self.modes_set.append(name)
+
+    def set_training_target(self, target: str) -> None:
+        if self._writer is not None:
+            raise StandInStationError("cannot change the training target during an episode")
+        self.training_target = target
 
     def start_episode(
         self, *, episode_id: str, task: str, seed: int | None, source: EpisodeSource, metadata: dict[str, Any]
