@@ -56,7 +56,7 @@ class ExperimentConfig:
     policy_preset: str = "cpu-small"
     base_train_steps: int = 2000
     finetune_steps: int | None = None  # None: the preset's fine-tune epochs
-    max_episode_ticks: int = 450  # 15 s at 30 Hz
+    max_episode_ticks: int | None = None  # None: the task's own horizon (lift 300 ... cupboard 1200)
     eval_workers: int = 2
     dr_setting: str = "sim"
     seed: int = 0
@@ -75,11 +75,12 @@ class ExperimentConfig:
             ("eval_rollouts", self.eval_rollouts),
             ("n_demos", self.n_demos),
             ("base_train_steps", self.base_train_steps),
-            ("max_episode_ticks", self.max_episode_ticks),
             ("eval_workers", self.eval_workers),
         ):
             if value < 1:
                 raise ExperimentConfigError(f"{label} must be >= 1, got {value}")
+        if self.max_episode_ticks is not None and self.max_episode_ticks < 1:
+            raise ExperimentConfigError(f"max_episode_ticks must be >= 1, got {self.max_episode_ticks}")
         if not self.training_seeds:
             raise ExperimentConfigError("training_seeds must name at least one seed")
         if self.dr_setting not in ("sim", "real"):
@@ -154,7 +155,6 @@ def profile(name: str, task: str = "lift", methods: tuple[str, ...] = PAPER_METH
                 n_demos=20,
                 base_train_steps=3000,
                 finetune_steps=800,
-                max_episode_ticks=450,
                 eval_workers=2,
                 profile="cpu",
             )
@@ -169,7 +169,6 @@ def profile(name: str, task: str = "lift", methods: tuple[str, ...] = PAPER_METH
                 training_seeds=(0, 1, 2),
                 base_train_steps=50_000,
                 finetune_steps=None,
-                max_episode_ticks=900,
                 eval_workers=8,
                 profile="paper",
             )

@@ -115,6 +115,7 @@ class ExperimentRunner:
         self.database_url = database_url
         self.command = command
         self._progress = progress or (lambda message: log.info("%s", message))
+        self.max_ticks = config.max_episode_ticks or _task_horizon(config.task)
         self._t0 = time.monotonic()
 
     def say(self, message: str) -> None:
@@ -209,7 +210,7 @@ class ExperimentRunner:
             checkpoint,
             cfg.task,
             self.seeds.evaluation_seeds(cfg.eval_rollouts),
-            cfg.max_episode_ticks,
+            self.max_ticks,
             cfg.eval_workers,
             out,
             prefix,
@@ -242,7 +243,7 @@ class ExperimentRunner:
             method=method,
             seeds=seeds,
             out_dir=self.paths.episodes(method, round_index),
-            max_ticks=cfg.max_episode_ticks,
+            max_ticks=self.max_ticks,
             operator_preset=cfg.operator_preset,
             metadata=metadata,
             id_prefix=f"{method.name}-r{round_index}",
@@ -301,6 +302,13 @@ class ExperimentRunner:
         from server.experiment.records import record_experiment
 
         record_experiment(self.database_url, self.config, self.paths.root, ledger.steps)
+
+
+def _task_horizon(task: str) -> int:
+    """The task's own episode length (600 ticks for a robosuite env the project does not know)."""
+    from robot_adapters.tasks import task_def
+
+    return int(task_def(task).horizon_steps)
 
 
 def _checkpoint_info(checkpoint: Path) -> dict[str, Any]:
