@@ -12,6 +12,10 @@ door's outer face, near the free edge, lets a gripper pull the door open.
 
 Randomisation, after the paper's table for Cupboard Stowing: can x/y +-11 cm and yaw in
 [0, 2 pi); cupboard yaw in [0, 0.45] rad about its own centre (the paper: +-pi/6, see below).
+The can's square is centred at (-0.06, -0.22) on the table, 2 cm nearer the robot and 2 cm
+further from the cupboard than it was: from its old far corner (next to the cupboard's front
+-y corner) the Panda's forearm (link 5) came down on the cupboard roof while reaching for the
+can, so that grasp was out of the arm's collision-free reach. The range itself is unchanged.
 """
 
 from __future__ import annotations
@@ -45,7 +49,7 @@ CUPBOARD_POS = (0.10, 0.14, 0.80)
 # The paper randomises the cupboard yaw by +-pi/6; the scripted expert copes with [0, 0.45] rad
 # only (the door swings out of reach when the cupboard turns away), so that is the default.
 CUPBOARD_YAW_RANGE_RAD = (0.0, 0.45)
-CAN_CENTRE = (-0.04, -0.20)
+CAN_CENTRE = (-0.06, -0.22)  # see the module docstring: keeps the arm off the cupboard roof
 CAN_RANGE_M = 0.11
 CAN_RADIUS_M = 0.022
 CAN_HALF_HEIGHT_M = 0.04
