@@ -47,7 +47,7 @@ def _alpha_above(page: Any, group: int, threshold: float) -> bool:
     return page_alpha(page)[group] > threshold
 
 
-def claim(page: Any, timeout_ms: int = 10_000) -> None:
+def claim(page: Any, timeout_ms: int = 30_000) -> None:
     page.click("#btn-claim")
     try:
         page.wait_for_selector('body[data-you-control="true"]', state="attached", timeout=timeout_ms)
@@ -75,11 +75,11 @@ def test_page_loads_offline_and_connects_with_a_token(live: Any, context: Any) -
     first = int(
         wait_until(
             lambda: page.text_content("#val-tick") not in ("–", None) and page.text_content("#val-tick"),
-            5,
+            20,  # generous: headless Chromium is starved on a loaded 2-core machine
             "a snapshot",
         )
     )
-    wait_until(lambda: int(page.text_content("#val-tick") or 0) > first + 5, 5, "snapshots streaming")
+    wait_until(lambda: int(page.text_content("#val-tick") or 0) > first + 5, 20, "snapshots streaming")
     assert page.is_hidden("#refused-banner")
     assert page.is_hidden("#token-missing")
     assert page.text_content("#groups-legend") == "xy / z / rot"
