@@ -150,6 +150,13 @@ def live_server(var_dir: Path, task: str = "lift", scene_view: bool = True) -> I
 
     def factory(observer: TickObserver) -> Station:
         adapter.connect()
+        # Warm up before the loop owns the adapter: in a fresh virtual environment robosuite's
+        # numba kernels compile on the first reset/step (seconds on a 2-core CPU), which would
+        # otherwise stall the first snapshots the page waits for.
+        adapter.reset(0)
+        for _ in range(3):
+            adapter.command(np.zeros(7))
+        adapter.observe()
         config = StationConfig(
             station_id=STATION_ID,
             recorder_dir=var_dir / "episodes",
