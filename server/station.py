@@ -27,7 +27,7 @@ from robot_adapters.base import AdapterError, RobotAdapter
 from server.arbitration import TrainingTarget, mode_from_name
 from server.chunk_broker import ChunkBroker
 from server.control_loop import ControlLoop, ControlLoopError, EpisodeSummary, TickObserver
-from server.episode_format import EpisodeHeader, EpisodeSource
+from server.episode_format import EpisodeHeader, EpisodeSource, TickRecord
 from server.operator_session import InputOutcome, OperatorSessions
 from server.policy import Policy
 from server.protocol import OperatorInput, StateSnapshot
@@ -180,8 +180,13 @@ class Station:
         metadata: dict[str, Any],
         max_ticks: int,
         stop_on_success: bool = True,
+        before_tick: Callable[[TickRecord | None], None] | None = None,
     ) -> EpisodeSummary:
-        """Non-real-time: run a whole episode on this thread, as fast as possible."""
+        """Non-real-time: run a whole episode on this thread, as fast as possible.
+
+        ``before_tick(last_tick)`` runs before every tick on this (the loop's) thread, with the
+        previous tick's record (``None`` before the first): a simulated operator or clock hooks in here.
+        """
         if self._thread is not None:
             raise StationError(
                 "run_episode needs LoopConfig(realtime=False); this station ticks in real time"
@@ -189,10 +194,13 @@ class Station:
         if not self._started:
             raise StationError("call start() first")
         self.start_episode(episode_id=episode_id, task=task, seed=seed, source=source, metadata=metadata)
+        last_tick: TickRecord | None = None
         for _ in range(max_ticks):
             if self.loop.episode is None:  # ended by a fault or an emergency stop
                 break
-            self.loop.tick()
+            if before_tick is not None:
+                before_tick(last_tick)
+            last_tick = self.loop.tick()
             if stop_on_success and self.loop.episode is not None and self.adapter.progress().success:
                 return self.stop_episode("success")
         if self.loop.episode is None:

@@ -89,28 +89,28 @@ def run_sim_episode(
     max_ticks: int,
     before_tick: Any = None,
 ) -> Any:
-    """One episode through the station's loop, advancing the simulated clock every tick.
+    """One episode through ``Station.run_episode``, advancing the simulated clock every tick.
 
     ``before_tick(last_tick)`` (the simulated operator; ``None`` before the first tick) runs
     before each tick, on this thread, which is the loop's thread in non-real-time mode.
     Ends on success, or on timeout after ``max_ticks``.
     """
     period_s = station.config.loop.period_s
-    station.start_episode(episode_id=episode_id, task=task, seed=seed, source=source, metadata=metadata)
-    last_tick = None
-    for _ in range(max_ticks):
-        loop = station.loop
-        if loop.episode is None:  # a fault or emergency stop ended it
-            break
+
+    def tick_hook(last_tick: Any) -> None:
         if before_tick is not None:
             before_tick(last_tick)
         clock.advance(period_s)
-        last_tick = loop.tick()
-        if loop.episode is not None and station.adapter.progress().success:
-            return station.stop_episode("success")
-    if station.loop.episode is None:
-        raise RuntimeError(f"episode {episode_id} ended early: {station.loop.fault or 'stopped'}")
-    return station.stop_episode("timeout")
+
+    return station.run_episode(
+        episode_id=episode_id,
+        task=task,
+        seed=seed,
+        source=source,
+        metadata=metadata,
+        max_ticks=max_ticks,
+        before_tick=tick_hook,
+    )
 
 
 def split_seeds(seeds: list[int], n_workers: int) -> list[tuple[int, ...]]:
