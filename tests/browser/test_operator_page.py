@@ -205,7 +205,8 @@ def test_the_3d_view_receives_scene_updates(live: Any, browser: Any, context: An
         page.wait_for_selector("#scene-frame:not([hidden])", state="attached", timeout=20_000)
         rendered = view.frames_rendered
         wait_until(lambda: len(frames) > 30, 60, "scene update frames in the iframe's websocket", page)
-        assert view.frames_rendered > rendered
+        # The view renders at most 30 Hz from its own thread: give it time rather than sample once.
+        wait_until(lambda: view.frames_rendered > rendered, 30, "the 3D view rendering new frames", page)
         assert view.n_clients >= 1
         page.screenshot(path=str(artifacts / "operator_page_3d.png"))
         assert attempted == [], f"the 3D view tried to leave the machine: {attempted}"
