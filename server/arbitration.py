@@ -10,12 +10,16 @@ Implements the paper's "Arbitration Function" section (Formulation):
     alpha_j = lambda alpha_prev_j + (1 - lambda) alpha_tgt_j  lambda = 0.5
     blended_j = (1 - alpha_j) h_j + alpha_j r_j
 
+The per-tick arithmetic runs in a compiled numba kernel (``server.arbitration_kernel``, which
+says why); this module owns the types, the modes, input validation and the documented choices.
+
 Choices the paper leaves open, made here and tested in ``tests/server/test_arbitration.py``:
 
 * **Zero-length vectors.** A group whose human part is zero (after the deadzone) is not being
   controlled: alpha_tgt = 1 and S = 1 is reported (nothing to disagree with). A group whose
   *policy* part is zero while the human pushes gets S = 0: a resting policy gives no evidence
   of agreement or disagreement, so the cosine's neutral (orthogonal) value is used.
+* **Groups.** Every action index belongs to exactly one DoF group, except the gripper.
 * **Deadzone.** Each group's human vector is zeroed when its norm is at or below
   ``deadzone``; above it the vector passes unchanged, so M equals the paper's |h_j|.
   "Intervening" for a group means M_j > 0 after the deadzone; overall means any group.
@@ -46,9 +50,10 @@ from typing import Final, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
+from server import arbitration_kernel as kernel
+
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
-_TINY: Final = float(np.finfo(np.float64).tiny)
 
 
 class ArbitrationError(ValueError):
@@ -133,10 +138,8 @@ class DofGroups:
     indices: tuple[tuple[int, ...], ...] = ((0, 1), (2,), (3, 4, 5))
     action_dim: int = 7
     gripper_index: int | None = 6
-    # Derived: (n_groups, action_dim) 0/1 membership, its transpose, the gripper mask, zeros.
-    membership: FloatArray = field(init=False, repr=False, compare=False)
-    membership_t: FloatArray = field(init=False, repr=False, compare=False)
-    gripper_mask: FloatArray = field(init=False, repr=False, compare=False)
+    # Derived: the group of each action index (-1 for the gripper) and a zero action.
+    group_of: npt.NDArray[np.int64] = field(init=False, repr=False, compare=False)
     zeros: FloatArray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -153,18 +156,14 @@ class DofGroups:
             not 0 <= self.gripper_index < self.action_dim or self.gripper_index in flat
         ):
             raise ArbitrationError("gripper_index must be a free index inside the action")
-        matrix = np.zeros((len(self.indices), self.action_dim))
+        # Every DoF is arbitrated in exactly one group, except the gripper (its own rule).
+        free = set(range(self.action_dim)) - set(flat) - {self.gripper_index}
+        if free:
+            raise ArbitrationError(f"action indices {sorted(free)} are in no DoF group (and not the gripper)")
+        group_of = np.full(self.action_dim, -1, dtype=np.int64)
         for row, group in enumerate(self.indices):
-            matrix[row, list(group)] = 1.0
-        gripper_mask = np.zeros(self.action_dim)
-        if self.gripper_index is not None:
-            gripper_mask[self.gripper_index] = 1.0
-        for name, value in (
-            ("membership", matrix),
-            ("membership_t", np.ascontiguousarray(matrix.T)),
-            ("gripper_mask", gripper_mask),
-            ("zeros", np.zeros(self.action_dim)),
-        ):
+            group_of[list(group)] = row
+        for name, value in (("group_of", group_of), ("zeros", np.zeros(self.action_dim))):
             value.setflags(write=False)
             object.__setattr__(self, name, value)
 
@@ -233,13 +232,10 @@ def sigmoid_gate(
     return out
 
 
-def _check_vector(name: str, value: FloatArray, dim: int) -> FloatArray:
-    array = np.asarray(value, dtype=np.float64)
+def _as_vector(name: str, value: FloatArray, dim: int) -> FloatArray:
+    array = np.ascontiguousarray(value, dtype=np.float64)
     if array.shape != (dim,):
         raise ArbitrationError(f"{name} must have shape ({dim},), got {array.shape}")
-    # One reduction instead of isfinite().all(): NaN/inf (or absurdly large values) make it non-finite.
-    if not math.isfinite(float(array @ array)):
-        raise ArbitrationError(f"{name} contains NaN or inf (or values too large): {array}")
     return array
 
 
@@ -265,103 +261,61 @@ def arbitrate(
     """
     groups = config.groups
     dim = groups.action_dim
-    r = _check_vector("policy action", policy, dim)
-    h = groups.zeros if human is None else _check_vector("human action", human, dim)
+    r = _as_vector("policy action", policy, dim)
+    h = groups.zeros if human is None else _as_vector("human action", human, dim)
     if not (isinstance(confidence, (int, float, np.floating)) and 0.0 <= confidence <= 1.0):
         raise ArbitrationError(f"confidence must be a finite number in [0, 1], got {confidence!r}")
-    if state.alpha.shape != (groups.count,):
+    previous = state.alpha
+    if previous.shape != (groups.count,) or previous.dtype != np.float64:
         raise ArbitrationError("arbitration state does not match the DoF groups")
 
-    member = groups.membership  # (n_groups, dim)
-    h_norm = np.sqrt(member @ (h * h))  # (n_groups,)
-    active = h_norm > config.deadzone  # (n_groups,)
-    any_active = bool(active.any())
-    active_f = active.astype(np.float64)
-    if not active.all():
-        # Zero the human's groups inside the deadzone (the gripper is in no group: kept).
-        h = h * (groups.membership_t @ active_f + groups.gripper_mask)
-        h_norm = h_norm * active_f
-    r_norm = np.sqrt(member @ (r * r))
-    denom = h_norm * r_norm
-    # A zero vector makes the dot product 0, so the floor on the denominator yields S = 0 there.
-    cosine = (member @ (h * r)) / np.maximum(denom, _TINY)
-    # Inactive groups report S = 1 (nothing to disagree with). np.clip is slow on tiny arrays.
-    similarity = np.minimum(np.maximum(cosine, -1.0), 1.0) * active_f + (1.0 - active_f)
-    magnitude = np.minimum(h_norm, 1.0)
-
-    alpha_target = _alpha_target(mode, config, similarity, float(confidence), magnitude, active, any_active)
-    previous = state.alpha
-    lam = config.ema_lambda
-    if mode.rule in (Rule.HUMAN, Rule.POLICY):
-        alpha = alpha_target  # fixed modes have nothing to smooth
-    else:
-        alpha = lam * previous + (1.0 - lam) * alpha_target
-        if not mode.smooth_release:
-            # Smooth only while control moves to the human; hand back at once.
-            alpha = np.where(alpha_target >= previous, alpha_target, alpha)
-
-    alpha_per_dim = groups.membership_t @ alpha  # (dim,), 0 at the gripper
-    blended = h + alpha_per_dim * (r - h)
-    if groups.gripper_index is not None:
-        g = groups.gripper_index
-        human_gripper = human_gripper_active or (
-            mode.rule == Rule.HUMAN or (mode.rule == Rule.GATE and any_active)
-        )
-        blended[g] = h[g] if human_gripper and human is not None else r[g]
-    if config.training_target is TrainingTarget.HUMAN:
-        controlled = groups.membership_t @ active_f
-        target = controlled * h + (1.0 - controlled) * blended
-        if groups.gripper_index is not None:
-            target[groups.gripper_index] = blended[groups.gripper_index]
-    else:
-        target = blended
-
+    out_group = np.empty((kernel.N_GROUP_ROWS, groups.count))
+    out_dim = np.empty((kernel.N_DIM_ROWS, dim))
+    status = kernel.arbitrate_tick(
+        h,
+        r,
+        np.ascontiguousarray(previous),
+        groups.group_of,
+        _RULE_CODE[mode.rule],
+        mode.use_similarity,
+        mode.use_confidence,
+        mode.use_magnitude,
+        mode.fixed_alpha,
+        mode.smooth_release,
+        float(confidence),
+        config.beta,
+        config.delta,
+        config.ema_lambda,
+        config.deadzone,
+        human is not None,
+        human_gripper_active,
+        config.training_target is TrainingTarget.HUMAN,
+        out_group,
+        out_dim,
+    )
+    if status != kernel.OK:
+        name, value = ("policy action", r) if status == kernel.POLICY_NOT_FINITE else ("human action", h)
+        raise ArbitrationError(f"{name} contains NaN or inf (or values too large): {value}")
+    intervening = out_group[kernel.ROW_ACTIVE] > 0.0
+    alpha = out_group[kernel.ROW_ALPHA]
     return ArbitrationResult(
-        similarity=similarity,
+        similarity=out_group[kernel.ROW_SIMILARITY],
         confidence=float(confidence),
-        magnitude=magnitude,
-        alpha_target=alpha_target,
+        magnitude=out_group[kernel.ROW_MAGNITUDE],
+        alpha_target=out_group[kernel.ROW_ALPHA_TARGET],
         alpha=alpha,
-        intervening=active,
-        any_intervening=any_active,
-        blended=blended,
-        training_target=target,
+        intervening=intervening,
+        any_intervening=bool(intervening.any()),
+        blended=out_dim[kernel.ROW_BLENDED],
+        training_target=out_dim[kernel.ROW_TARGET],
         state=ArbitrationState(alpha=alpha),
     )
 
 
-def _alpha_target(
-    mode: ArbitrationMode,
-    config: ArbitrationConfig,
-    similarity: FloatArray,
-    confidence: float,
-    magnitude: FloatArray,
-    active: BoolArray,
-    any_active: bool,
-) -> FloatArray:
-    n = similarity.shape[0]
-    match mode.rule:
-        case Rule.POLICY:
-            return np.ones(n)
-        case Rule.HUMAN:
-            return np.zeros(n)
-        case Rule.GATE:
-            return np.full(n, 0.0 if any_active else 1.0)
-        case Rule.FIXED:
-            return np.where(active, mode.fixed_alpha, 1.0)
-        case Rule.BLEND:
-            m = magnitude if mode.use_magnitude else 0.0
-            beta, delta = config.beta, config.delta
-            # The kept sigmoid factors; with neither S nor C kept, the single factor f(1, M)
-            # (see the module docstring). Written out per case: this runs every tick.
-            if mode.use_similarity and mode.use_confidence:
-                target = sigmoid_gate(similarity, m, beta, delta) * sigmoid_gate(confidence, m, beta, delta)
-            elif mode.use_similarity:
-                target = sigmoid_gate(similarity, m, beta, delta)
-            elif mode.use_confidence:
-                target = sigmoid_gate(confidence, m, beta, delta) * np.ones(n)
-            else:
-                target = sigmoid_gate(1.0, m, beta, delta) * np.ones(n)
-            controlled: FloatArray = np.where(active, target, 1.0)
-            return controlled
-    raise ArbitrationError(f"unhandled rule {mode.rule}")  # pragma: no cover
+_RULE_CODE: Final = {
+    Rule.BLEND: kernel.RULE_BLEND,
+    Rule.FIXED: kernel.RULE_FIXED,
+    Rule.GATE: kernel.RULE_GATE,
+    Rule.HUMAN: kernel.RULE_HUMAN,
+    Rule.POLICY: kernel.RULE_POLICY,
+}

@@ -206,6 +206,28 @@ def test_bad_config_refused():
         ArbitrationMode("x", Rule.FIXED, fixed_alpha=2.0)
 
 
+def test_every_dof_needs_a_group():
+    with pytest.raises(ArbitrationError, match="no DoF group"):
+        DofGroups(names=("xy",), indices=((0, 1),))
+
+
+def test_read_only_and_list_inputs_are_accepted():
+    # Frames decoded from msgpack are read-only views; plain lists come from JSON clients.
+    r = np.frombuffer(action(xy=(0.6, 0.8)).tobytes())
+    assert not r.flags.writeable
+    out = first_tick([0.3, 0.4, 0, 0, 0, 0, 0], r)
+    assert out.alpha_target[XY] == pytest.approx(0.25)
+
+
+def test_results_do_not_alias_between_ticks():
+    state = ArbitrationState.initial(CONFIG.groups)
+    first = arbitrate(action(xy=(0.5, 0.0)), action(xy=(0.5, 0.0)), 1.0, state, BLEND, CONFIG)
+    kept = first.alpha.copy(), first.blended.copy()
+    arbitrate(action(xy=(-0.5, 0.0)), action(xy=(0.5, 0.0)), 1.0, first.state, BLEND, CONFIG)
+    np.testing.assert_array_equal(first.alpha, kept[0])
+    np.testing.assert_array_equal(first.blended, kept[1])
+
+
 def test_custom_groups():
     groups = DofGroups(names=("trans", "rot"), indices=((0, 1, 2), (3, 4, 5)))
     config = ArbitrationConfig(deadzone=0.0, groups=groups)
