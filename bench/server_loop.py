@@ -16,6 +16,7 @@ for 30 steps (inference cost does not depend on training length).
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import shutil
 import socket
@@ -31,8 +32,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from server.control_loop import TickObserver, TickStats
 from server.episode_format import EpisodeSource, read_episode
+from server.loop_types import TickObserver, TickStats
 
 _OPERATOR = textwrap.dedent(
     """
@@ -63,10 +64,34 @@ class Collector:
     def __init__(self, inner: TickObserver) -> None:
         self.inner = inner
         self.stats: list[TickStats] = []
+        self.ended_at: list[float] = []  # monotonic time each tick's stats arrived
 
     def on_tick(self, stats: TickStats) -> None:
         self.inner.on_tick(stats)
         self.stats.append(stats)
+        self.ended_at.append(time.monotonic())
+
+
+class GcPauses:
+    """Every garbage collection in this process: (monotonic start, seconds, generation)."""
+
+    def __init__(self) -> None:
+        self.pauses: list[tuple[float, float, int]] = []
+        self._start = 0.0
+        gc.callbacks.append(self._callback)
+
+    def _callback(self, phase: str, info: dict[str, int]) -> None:
+        if phase == "start":
+            self._start = time.monotonic()
+        else:
+            self.pauses.append((self._start, time.monotonic() - self._start, info["generation"]))
+
+    def report(self, since: float) -> None:
+        pauses = [p for p in self.pauses if p[0] >= since]
+        for generation in (0, 1, 2):
+            ms = [d * 1000.0 for _, d, g in pauses if g == generation]
+            if ms:
+                print(f"gc generation {generation}: {len(ms)} collections, max {max(ms):.2f} ms")
 
 
 def free_port() -> int:
@@ -145,6 +170,9 @@ def main() -> int:
     parser.add_argument(
         "--rt-priority", type=int, default=None, help="SCHED_FIFO priority of the loop thread"
     )
+    parser.add_argument(
+        "--no-freeze-gc", action="store_true", help="leave the heap unfrozen (LoopConfig.freeze_gc=False)"
+    )
     args = parser.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -187,7 +215,8 @@ def main() -> int:
             horizon = args.episode_ticks + 100
             station = Station(
                 StationConfig(
-                    recorder_dir=root / "episodes", loop=LoopConfig(realtime_priority=args.rt_priority)
+                    recorder_dir=root / "episodes",
+                    loop=LoopConfig(realtime_priority=args.rt_priority, freeze_gc=not args.no_freeze_gc),
                 ),
                 MujocoAdapter(MujocoConfig(task="lift", horizon_steps=horizon)),
                 RemotePolicy(f"ws://127.0.0.1:{worker_port}", timeout_s=2.0),
@@ -222,7 +251,10 @@ def main() -> int:
         while station.sessions.controller_id() is None:
             time.sleep(0.05)
         collector = collectors[0]
+        gc_pauses = GcPauses()
+        measure_from = time.monotonic()
         episode_stats: list[TickStats] = []
+        episode_ends: list[float] = []
         paths = []
         for i in range(n_episodes):
             station.start_episode(
@@ -233,7 +265,9 @@ def main() -> int:
                 time.sleep(0.05)
             summary = station.stop_episode()
             paths.append(summary.path)
-            episode_stats += [s for s in collector.stats[begin:] if s.in_episode]
+            ticks = list(zip(collector.stats[begin:], collector.ended_at[begin:], strict=False))
+            episode_stats += [s for s, _ in ticks if s.in_episode]
+            episode_ends += [t for s, t in ticks if s.in_episode]
             print(
                 f"episode {i}: {summary.n_ticks} ticks, {summary.policy_unavailable_ticks} without policy",
                 flush=True,
@@ -274,6 +308,18 @@ def main() -> int:
         f"tick work ms  p50 {np.percentile(work_ms, 50):.3f}  p99 {np.percentile(work_ms, 99):.3f}  "
         f"max {work_ms.max():.3f}"
     )
+    period_ms = period_s * 1000.0
+    late = [i for i, ms in enumerate(lateness_ms) if ms > period_ms / 2]
+    for i in late[:20]:
+        end = episode_ends[i]
+        start = end - stats[i].work_s
+        near_gc = [d * 1000 for t, d, _ in gc_pauses.pauses if start - 0.1 <= t <= start]
+        print(
+            f"  late tick {i}: late {lateness_ms[i]:.1f} ms, previous tick work "
+            f"{work_ms[i - 1] if i else float('nan'):.1f} ms, gc in the 100 ms before: "
+            f"{', '.join(f'{d:.1f} ms' for d in near_gc) or 'none'}"
+        )
+    gc_pauses.report(measure_from)
     if inputs_ms.size:
         print(
             f"operator input -> command ms  p50 {np.percentile(inputs_ms, 50):.2f}  "

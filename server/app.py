@@ -23,7 +23,7 @@ from typing import Any
 from fastapi import FastAPI
 from fastapi.staticfiles import StaticFiles
 
-from server.control_loop import TickObserver
+from server.loop_types import TickObserver
 from server.metrics import LoopMetrics
 from server.recorder import EpisodeEvent
 from server.settings import ServerSettings

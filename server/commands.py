@@ -252,7 +252,7 @@ def _run_server(args: argparse.Namespace, adapter_name: str, worker_url: str) ->
     from policy_worker.client import RemotePolicy
     from server.app import create_app
     from server.auth import load_or_create_staff_token
-    from server.control_loop import TickObserver
+    from server.loop_types import TickObserver
     from server.settings import LoopConfig, OperatorConfig, ServerSettings, StationConfig
     from server.station import Station
 

@@ -16,15 +16,14 @@ from __future__ import annotations
 
 import logging
 import math
-import os
 import queue
 import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import Future
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -33,6 +32,8 @@ from robot_adapters.base import AdapterError, RobotAdapter
 from server.arbitration import ArbitrationState, TrainingTarget, arbitrate, mode_from_name
 from server.chunk_broker import ChunkBroker
 from server.episode_format import EpisodeFooter, EpisodeHeader, TickRecord
+from server.loop_snapshot import SnapshotContext, build_snapshot, raise_thread_priority
+from server.loop_types import EpisodeRun, EpisodeSummary, TickObserver, TickStats
 from server.operator_session import OperatorSessions
 from server.protocol import StateSnapshot
 from server.recorder import Recorder
@@ -43,50 +44,6 @@ log = logging.getLogger(__name__)
 
 class ControlLoopError(RuntimeError):
     """Base of control-loop errors."""
-
-
-@dataclass(frozen=True)
-class TickStats:
-    """Timing of one tick, for metrics (seconds)."""
-
-    lateness_s: float
-    interval_s: float  # since the previous tick started
-    work_s: float
-    overrun: bool
-    missed_ticks: int
-    in_episode: bool
-    policy_available: bool
-    policy_latency_s: float | None  # a chunk reply arrived this tick after this long
-    input_to_command_s: float | None  # for the first tick that applied a new operator input
-
-
-class TickObserver(Protocol):
-    def on_tick(self, stats: TickStats) -> None: ...
-
-
-@dataclass
-class EpisodeRun:
-    """Bookkeeping of the running episode (loop thread only)."""
-
-    header: EpisodeHeader
-    path: Path
-    n_ticks: int = 0
-    n_unavailable: int = 0
-    n_overruns: int = 0
-    hold_reasons: set[str] = field(default_factory=set)
-
-
-@dataclass(frozen=True)
-class EpisodeSummary:
-    episode_id: str
-    path: Path
-    n_ticks: int
-    interrupted: bool
-    reason: str
-    policy_unavailable_ticks: int = 0
-    overruns: int = 0
-    success: bool | None = None
-    highest_subtask: int | None = None
 
 
 # A loop command runs on the loop thread; its result completes the caller's future.
@@ -241,7 +198,7 @@ class ControlLoop:
         period_s = self.config.loop.period_s
         spin_s = self.config.loop.spin_s
         if self.config.loop.realtime_priority is not None:
-            _raise_thread_priority(self.config.loop.realtime_priority)
+            raise_thread_priority(self.config.loop.realtime_priority)
         deadline_s = self._clock()
         try:
             while not stop.is_set():
@@ -418,8 +375,6 @@ class ControlLoop:
         except Exception as exc:  # nothing more we can do from here; report it
             log.error("adapter.hold() failed: %s", exc)
 
-    # ---------------------------------------------------------------- snapshots
-
     def _publish_snapshot(
         self,
         now_s: float,
@@ -431,66 +386,32 @@ class ControlLoop:
     ) -> None:
         if self.global_tick % self.config.loop.snapshot_every_ticks:
             return
-        groups = self.config.arbitration.groups
         spec = self.adapter.spec
         if self._step_m is None:
             self._step_m = spec.scaling.max_linear_m_s / spec.scaling.control_rate_hz
-        ee_key = spec.ee_position_key
-        ee = np.asarray(self._observation.get(ee_key, np.zeros(0)), dtype=np.float64).reshape(-1)
-        path: tuple[tuple[float, ...], ...] = ()
-        if planned is not None and planned.shape[0] and ee.shape == (3,):
-            k = min(planned.shape[0], self.config.planned_path_points)
-            points = ee + np.cumsum(planned[:k, :3] * self._step_m, axis=0)  # (k, 3)
-            path = tuple(tuple(float(v) for v in p) for p in points)
         run = self.episode
-        state = "running" if run is not None else ("estopped" if self.estopped else "idle")
-        alpha = record.alpha if record is not None else self._state.alpha
-        ones = (1.0,) * groups.count
-        snapshot = StateSnapshot(
-            tick=self.global_tick,
-            time_s=now_s,
-            mode=self.mode.name,
-            episode_state=state,
-            group_names=groups.names,
-            alpha=tuple(float(a) for a in alpha),
-            alpha_target=tuple(float(a) for a in record.alpha_target) if record is not None else ones,
-            similarity=tuple(float(a) for a in record.similarity) if record is not None else ones,
-            magnitude=tuple(float(a) for a in record.magnitude)
-            if record is not None
-            else (0.0,) * groups.count,
-            intervening=tuple(bool(a) for a in record.intervening)
-            if record is not None
-            else (False,) * groups.count,
-            confidence=float(record.confidence) if record is not None else 0.0,
-            holding=record.holding if record is not None else True,
-            hold_reason=hold_reason,
-            controller=self.sessions.controller_label(),
-            you_control=False,
-            last_input_seq=self._last_seq_applied,
-            ee_position=tuple(float(v) for v in ee) if ee.shape == (3,) else (),
-            human_command=tuple(float(v) for v in record.human_action) if record is not None else (),
-            executed_command=tuple(float(v) for v in record.executed_action) if record is not None else (),
-            planned_path=path,
-            latencies_ms={
-                "policy": policy_latency_s * 1000.0,
-                "lateness": (record.lateness_s * 1000.0) if record is not None else 0.0,
-            },
-            overruns=self.n_overruns,
-            server_time_ms=time.time() * 1000.0,
-            deadman_tripped=deadman,
-            episode_id=run.header.episode_id if run is not None else "",
-            episode_tick=run.n_ticks if run is not None else 0,
+        self._publish(
+            build_snapshot(
+                SnapshotContext(
+                    tick=self.global_tick,
+                    now_s=now_s,
+                    mode=self.mode.name,
+                    episode_state="running" if run is not None else ("estopped" if self.estopped else "idle"),
+                    groups=self.config.arbitration.groups,
+                    ee_position=self._observation.get(spec.ee_position_key),
+                    planned=planned,
+                    planned_points=self.config.planned_path_points,
+                    step_m=self._step_m,
+                    alpha=self._state.alpha,
+                    controller=self.sessions.controller_label(),
+                    last_input_seq=self._last_seq_applied,
+                    overruns=self.n_overruns,
+                    episode_id=run.header.episode_id if run is not None else "",
+                    episode_tick=run.n_ticks if run is not None else 0,
+                ),
+                record,
+                hold_reason,
+                deadman,
+                policy_latency_s,
+            )
         )
-        self._publish(snapshot)
-
-
-def _raise_thread_priority(priority: int) -> None:
-    """SCHED_FIFO for the calling thread (Linux); a refusal is logged, never fatal."""
-    setter = getattr(os, "sched_setscheduler", None)
-    if setter is None:
-        log.warning("real-time priority is not supported on this platform")
-        return
-    try:
-        setter(0, os.SCHED_FIFO, os.sched_param(priority))  # 0: the calling thread
-    except (PermissionError, OSError) as exc:
-        log.warning("cannot raise the control loop to SCHED_FIFO %d: %s", priority, exc)

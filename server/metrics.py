@@ -10,7 +10,7 @@ from __future__ import annotations
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest
 from prometheus_client.exposition import CONTENT_TYPE_LATEST
 
-from server.control_loop import TickStats
+from server.loop_types import TickStats
 
 CONTENT_TYPE = CONTENT_TYPE_LATEST
 

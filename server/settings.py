@@ -36,6 +36,12 @@ class LoopConfig:
     resync_after_s: float | None = None  # default: two periods
     snapshot_every_ticks: int = 1
     realtime_priority: int | None = None  # SCHED_FIFO priority of the loop thread (Linux, needs rights)
+    # Before a real-time loop starts: gc.collect() then gc.freeze(), so that the interpreter's
+    # periodic full collections (which hold the GIL while they scan every tracked object: tens
+    # of ms over the heap that FastAPI, robosuite and mujoco leave behind) only scan objects
+    # created after start. Process-wide; the frozen heap is never collected (it is the
+    # long-lived import-time heap, which would survive collections anyway).
+    freeze_gc: bool = True
 
     def __post_init__(self) -> None:
         _positive("control_rate_hz", self.control_rate_hz)

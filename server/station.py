@@ -13,6 +13,7 @@ caller's thread through the same :meth:`ControlLoop.tick` (simulation experiment
 
 from __future__ import annotations
 
+import gc
 import logging
 import threading
 import time
@@ -26,8 +27,9 @@ from typing import Any
 from robot_adapters.base import AdapterError, RobotAdapter
 from server.arbitration import TrainingTarget, mode_from_name
 from server.chunk_broker import ChunkBroker
-from server.control_loop import ControlLoop, ControlLoopError, EpisodeSummary, TickObserver
+from server.control_loop import ControlLoop, ControlLoopError
 from server.episode_format import EpisodeHeader, EpisodeSource, TickRecord
+from server.loop_types import EpisodeSummary, TickObserver
 from server.operator_session import InputOutcome, OperatorSessions
 from server.policy import Policy
 from server.protocol import OperatorInput, StateSnapshot
@@ -90,6 +92,9 @@ class Station:
         self.broker.start()
         self._started = True
         if self.config.loop.realtime:
+            if self.config.loop.freeze_gc:
+                gc.collect()
+                gc.freeze()
             self._stop.clear()
             self._thread = threading.Thread(target=self.loop.run, args=(self._stop,), name="control-loop")
             self._thread.start()

@@ -133,7 +133,7 @@ def live_server(var_dir: Path, task: str = "lift", scene_view: bool = True) -> I
     import uvicorn
 
     from server.app import create_app
-    from server.control_loop import TickObserver
+    from server.loop_types import TickObserver
     from server.settings import OperatorConfig, ServerSettings, StationConfig
     from server.station import Station
 

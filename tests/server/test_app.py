@@ -14,8 +14,8 @@ from starlette.websockets import WebSocketDisconnect
 
 from robot_adapters.fake import FakeAdapter
 from server.app import create_app
-from server.control_loop import TickObserver
 from server.episode_format import read_episode
+from server.loop_types import TickObserver
 from server.protocol import (
     PROTOCOL_VERSION,
     Ack,

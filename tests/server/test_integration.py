@@ -29,8 +29,8 @@ from fastapi.testclient import TestClient
 from robot_adapters.experts import make_expert
 from robot_adapters.mujoco_sim import MujocoAdapter, MujocoConfig
 from server.app import create_app
-from server.control_loop import TickObserver
 from server.episode_format import EpisodeSource, read_episode
+from server.loop_types import TickObserver
 from server.protocol import Ack, OperatorAction, OperatorCommand, OperatorInput, StateSnapshot, encode
 from server.settings import BrokerConfig, LoopConfig, ServerSettings, StationConfig
 from server.station import Station

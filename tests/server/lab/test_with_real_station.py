@@ -16,8 +16,8 @@ from fastapi.testclient import TestClient
 
 from robot_adapters.fake import FakeAdapter
 from server.app import create_app
-from server.control_loop import TickObserver
 from server.episode_format import read_episode
+from server.loop_types import TickObserver
 from server.settings import ServerSettings, StationConfig
 from server.station import Station
 from tests.server.fakes import ScriptedPolicy
