@@ -8,8 +8,12 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from server.experiment.config import ExperimentConfig
 
 
 def register(sub: Any) -> None:
@@ -102,33 +106,47 @@ def _register_experiment(sub: Any) -> None:
     parser.add_argument("--task", default="lift", help="task name (lift, pick_place_can, door, ...)")
     parser.add_argument(
         "--methods",
-        default="blendagger,hg_dagger",
-        help="comma-separated methods: arbitration modes, or human_action_targets; 'ablations' adds all",
+        default="",
+        help=(
+            "comma-separated methods: arbitration modes, or human_action_targets; 'ablations' adds "
+            "all (default: blendagger,hg_dagger, or the --config file's list)"
+        ),
     )
     parser.add_argument("--out", type=Path, required=True, help="experiment folder (resumable)")
     parser.add_argument("--db", default=None, help="database URL (default: sqlite in --out)")
     parser.set_defaults(handler=_experiment)
 
 
-def _experiment(args: argparse.Namespace) -> int:
+def config_from_args(args: argparse.Namespace) -> ExperimentConfig:
+    """The experiment config the ``experiment`` subcommand's arguments ask for.
+
+    ``--config`` wins over ``--profile``/``--task``; ``--methods``, when given, replaces the
+    file's method list (that is how ablation lineages are added to a finished comparison).
+    """
     from server.experiment.config import (
         ABLATION_METHODS,
         PAPER_METHODS,
-        ExperimentConfigError,
         load_config,
+        methods_from_names,
         profile,
     )
-    from server.experiment.runner import ExperimentError, ExperimentRunner
 
     names: list[str] = []
     for name in (n.strip() for n in args.methods.split(",") if n.strip()):
         names.extend(ABLATION_METHODS if name == "ablations" else [name])
+    unique = tuple(dict.fromkeys(names))
+    if args.config:
+        config = load_config(args.config)
+        return replace(config, methods=methods_from_names(unique)) if unique else config
+    return profile(args.profile, args.task, unique or PAPER_METHODS)
+
+
+def _experiment(args: argparse.Namespace) -> int:
+    from server.experiment.config import ExperimentConfigError
+    from server.experiment.runner import ExperimentError, ExperimentRunner
+
     try:
-        config = (
-            load_config(args.config)
-            if args.config
-            else profile(args.profile, args.task, tuple(dict.fromkeys(names or PAPER_METHODS)))
-        )
+        config = config_from_args(args)
     except ExperimentConfigError as exc:
         print(f"experiment: {exc}", file=sys.stderr)
         return 2

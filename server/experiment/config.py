@@ -118,7 +118,7 @@ ABLATION_METHODS: Final = (
 )
 
 
-def _methods(names: tuple[str, ...]) -> tuple[MethodSpec, ...]:
+def methods_from_names(names: tuple[str, ...]) -> tuple[MethodSpec, ...]:
     return tuple(method_from_name(n) for n in names)
 
 
@@ -133,7 +133,7 @@ def profile(name: str, task: str = "lift", methods: tuple[str, ...] = PAPER_METH
         case "smoke":
             return ExperimentConfig(
                 task=task,
-                methods=_methods(methods),
+                methods=methods_from_names(methods),
                 rounds=1,
                 episodes_per_round=2,
                 eval_rollouts=2,
@@ -148,7 +148,7 @@ def profile(name: str, task: str = "lift", methods: tuple[str, ...] = PAPER_METH
         case "cpu":
             return ExperimentConfig(
                 task=task,
-                methods=_methods(methods),
+                methods=methods_from_names(methods),
                 rounds=3,
                 episodes_per_round=5,
                 eval_rollouts=20,
@@ -161,7 +161,7 @@ def profile(name: str, task: str = "lift", methods: tuple[str, ...] = PAPER_METH
         case "paper":
             return ExperimentConfig(
                 task=task,
-                methods=_methods(methods),
+                methods=methods_from_names(methods),
                 rounds=5,
                 episodes_per_round=10,
                 eval_rollouts=100,

@@ -146,14 +146,24 @@ class ExperimentRunner:
         return report
 
     def _check_config(self, path: Path) -> None:
+        """A resume must match the stored config, except that it may add methods (new lineages).
+
+        Adding a lineage to a finished experiment is how ablations are run against the same
+        demos, base policy and evaluation seeds as the main comparison; every other field
+        (and every stored method's spec) must be unchanged, so no recorded step is reinterpreted.
+        """
         wanted = self.config.to_json()
         if path.exists():
             existing = json.loads(path.read_text())
             if existing != wanted:
-                raise ExperimentError(
-                    f"{path.parent} holds another experiment's config; resume with the same config "
-                    "or choose a new --out folder"
-                )
+                added = _added_methods(existing, wanted)
+                if added is None:
+                    raise ExperimentError(
+                        f"{path.parent} holds another experiment's config; resume with the same config "
+                        "(adding methods is allowed) or choose a new --out folder"
+                    )
+                self.say(f"adding lineages to {path.parent}: {', '.join(added)}")
+                path.write_text(json.dumps(wanted, indent=2))
         else:
             path.write_text(json.dumps(wanted, indent=2))
 
@@ -325,3 +335,16 @@ def _checkpoint_id(checkpoint: Path) -> str:
 
 
 __all__ = ["ExperimentConfigError", "ExperimentError", "ExperimentRunner", "Ledger", "Paths"]
+
+
+def _added_methods(existing: dict[str, Any], wanted: dict[str, Any]) -> list[str] | None:
+    """Names of the methods ``wanted`` adds to ``existing``, or None if anything else differs."""
+    rest_existing = {k: v for k, v in existing.items() if k != "methods"}
+    rest_wanted = {k: v for k, v in wanted.items() if k != "methods"}
+    if rest_existing != rest_wanted:
+        return None
+    wanted_by_name = {m["name"]: m for m in wanted["methods"]}
+    if any(wanted_by_name.get(m["name"]) != m for m in existing["methods"]):
+        return None
+    known = {m["name"] for m in existing["methods"]}
+    return [m["name"] for m in wanted["methods"] if m["name"] not in known]

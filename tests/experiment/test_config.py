@@ -55,3 +55,50 @@ def test_seed_ranges_are_disjoint():
     evaluation = set(plan.evaluation_seeds(100))
     assert not demos & collection and not demos & evaluation and not collection & evaluation
     assert plan.collection_seeds(1, 3) == plan.collection_seeds(1, 3)  # same starts for every method
+
+
+def _experiment_args(*argv: str):
+    from server.cli import build_parser
+
+    return build_parser().parse_args(["experiment", "--out", "unused", *argv])
+
+
+def test_cli_methods_override_a_config_file_only_when_given(tmp_path):
+    from server.experiment.config import ABLATION_METHODS
+    from server.experiment_cli import config_from_args
+
+    path = tmp_path / "config.json"
+    path.write_text(json.dumps(profile("cpu", "door", ("hg_dagger",)).to_json()))
+    from_file = config_from_args(_experiment_args("--config", str(path)))
+    assert [m.name for m in from_file.methods] == ["hg_dagger"]
+    added = config_from_args(_experiment_args("--config", str(path), "--methods", "hg_dagger,ablations"))
+    assert [m.name for m in added.methods] == ["hg_dagger", *ABLATION_METHODS]
+    assert added.task == "door" and added.rounds == 3
+    default = config_from_args(_experiment_args("--profile", "cpu", "--task", "lift"))
+    assert [m.name for m in default.methods] == ["blendagger", "hg_dagger"]
+
+
+def test_resume_may_add_lineages_but_nothing_else(tmp_path):
+    from dataclasses import replace
+
+    from server.experiment.runner import ExperimentError, ExperimentRunner
+
+    stored = profile("smoke", "lift", ("blendagger", "hg_dagger"))
+    config_path = tmp_path / "config.json"
+    ExperimentRunner(stored, tmp_path)._check_config(config_path)
+    assert json.loads(config_path.read_text()) == stored.to_json()
+
+    messages: list[str] = []
+    more = profile("smoke", "lift", ("blendagger", "hg_dagger", "without_uncertainty"))
+    ExperimentRunner(more, tmp_path, progress=messages.append)._check_config(config_path)
+    assert any("adding lineages" in m and "without_uncertainty" in m for m in messages)
+    assert json.loads(config_path.read_text()) == more.to_json()
+
+    for changed in (
+        replace(more, rounds=more.rounds + 1),  # another field
+        profile("smoke", "lift", ("blendagger",)),  # dropping a stored lineage
+        replace(more, methods=(replace(more.methods[0], training_target="human"), *more.methods[1:])),
+    ):
+        with pytest.raises(ExperimentError, match="another experiment's config"):
+            ExperimentRunner(changed, tmp_path)._check_config(config_path)
+    assert json.loads(config_path.read_text()) == more.to_json()
