@@ -32,6 +32,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from server.commands import WORKER_NICENESS
 from server.episode_format import EpisodeSource, read_episode
 from server.loop_types import TickObserver, TickStats
 
@@ -168,6 +169,9 @@ def main() -> int:
     parser.add_argument("--input-hz", type=float, default=60.0)
     parser.add_argument("--worker-threads", type=int, default=2)
     parser.add_argument(
+        "--worker-nice", type=int, default=WORKER_NICENESS, help="worker niceness (blendagger up's default)"
+    )
+    parser.add_argument(
         "--rt-priority", type=int, default=None, help="SCHED_FIFO priority of the loop thread"
     )
     parser.add_argument(
@@ -197,6 +201,8 @@ def main() -> int:
             str(worker_port),
             "--threads",
             str(args.worker_threads),
+            "--nice",
+            str(args.worker_nice),
         ],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,

@@ -48,6 +48,18 @@ def register(sub: Any) -> None:
     )
     worker.add_argument("--device", default="cpu")
     worker.add_argument("--threads", type=int, default=2, help="inference threads")
+    worker.add_argument(
+        "--nice",
+        type=int,
+        default=0,
+        choices=range(20),
+        metavar="0-19",
+        help=(
+            "lower this process's CPU priority by N: for a CPU worker sharing cores with the server "
+            "(blendagger up passes 5), so inference does not preempt the server threads whose GIL "
+            "the control loop waits for"
+        ),
+    )
     worker.set_defaults(handler=_worker)
 
 
@@ -99,6 +111,8 @@ def _worker(args: argparse.Namespace) -> int:
 
     from policy_worker.worker import PolicyWorker, WorkerConfig
 
+    if args.nice:
+        os.nice(args.nice)
     config = WorkerConfig(args.checkpoint, args.host, args.port, args.api_key, args.device, args.threads)
     with contextlib.suppress(KeyboardInterrupt):
         asyncio.run(PolicyWorker(config).serve_forever())

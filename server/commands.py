@@ -25,7 +25,7 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 from urllib.parse import urlparse
 
 log = logging.getLogger("blendagger")
@@ -197,10 +197,19 @@ def record_demos_with_station(task: str, n_demos: int, out_dir: Path, seed: int 
     return kept
 
 
+WORKER_NICENESS: Final = 5
+
+
 def start_worker(checkpoint: Path, port: int, api_key: str | None, var_dir: Path) -> subprocess.Popen[bytes]:
-    """``blendagger worker`` as a child process; its log goes to ``var/worker.log``."""
+    """``blendagger worker`` as a child process; its log goes to ``var/worker.log``.
+
+    The worker shares this machine's CPUs with the control loop, so it runs at nice 5: under
+    contention the server's threads (which hold the GIL the loop thread needs) win the core
+    over inference, and the loop's deadlines do not wait on a descheduled GIL holder.
+    """
     var_dir.mkdir(parents=True, exist_ok=True)
     command = [*_blendagger(), "worker", "--checkpoint", str(checkpoint), "--port", str(port)]
+    command += ["--nice", str(WORKER_NICENESS)]
     env = dict(os.environ)
     if api_key:
         env["BLENDAGGER_WORKER_API_KEY"] = api_key

@@ -33,3 +33,20 @@ def test_train_then_fine_tune_from_the_cli(tmp_path: Path) -> None:
     assert info["iwr"] is True and info["dr_setting"] == "real"
     assert info["d_i"] == 2 * 7 and info["d_r"] == 2 * 20  # real setting: D_R = demos only
     assert info["base_checkpoint_id"] == read_checkpoint_config(tmp_path / "base")["checkpoint_id"]
+
+
+def test_worker_niceness_is_bounded_and_up_lowers_the_co_located_worker(tmp_path: Path) -> None:
+    import pytest
+
+    from server.cli import build_parser
+    from server.commands import WORKER_NICENESS, start_worker
+
+    parser = build_parser()
+    assert parser.parse_args(["worker", "--checkpoint", "c"]).nice == 0
+    assert parser.parse_args(["worker", "--checkpoint", "c", "--nice", "5"]).nice == 5
+    with pytest.raises(SystemExit):
+        parser.parse_args(["worker", "--checkpoint", "c", "--nice", "20"])
+    assert 0 < WORKER_NICENESS < 20
+    worker = start_worker(tmp_path / "no-checkpoint", 1, None, tmp_path)  # fails to load, exits
+    assert worker.wait(timeout=120) != 0
+    assert list(worker.args)[-2:] == ["--nice", str(WORKER_NICENESS)]
