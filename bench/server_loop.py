@@ -16,6 +16,7 @@ for 30 steps (inference cost does not depend on training length).
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import gc
 import os
 import shutil
@@ -27,6 +28,7 @@ import textwrap
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -62,15 +64,20 @@ _OPERATOR = textwrap.dedent(
 class Collector:
     """Wraps the app's metrics observer and keeps every tick's stats (appends only)."""
 
-    def __init__(self, inner: TickObserver) -> None:
+    def __init__(self, inner: TickObserver, watchdog: tuple[float, Any] | None = None) -> None:
         self.inner = inner
         self.stats: list[TickStats] = []
         self.ended_at: list[float] = []  # monotonic time each tick's stats arrived
+        self.watchdog = watchdog
 
     def on_tick(self, stats: TickStats) -> None:
         self.inner.on_tick(stats)
         self.stats.append(stats)
         self.ended_at.append(time.monotonic())
+        if self.watchdog is not None:
+            # faulthandler's watchdog is a C thread that needs no GIL: if the loop does not
+            # report its next tick in time, every thread's stack is dumped while it is stalled.
+            faulthandler.dump_traceback_later(self.watchdog[0], file=self.watchdog[1])
 
 
 class GcPauses:
@@ -93,6 +100,14 @@ class GcPauses:
             ms = [d * 1000.0 for _, d, g in pauses if g == generation]
             if ms:
                 print(f"gc generation {generation}: {len(ms)} collections, max {max(ms):.2f} ms")
+
+
+def _read_stalls(path: Path) -> list[tuple[int, float, float]]:
+    """``bench/wakeup_latency.py --stalls-out`` lines: (cpu, start monotonic s, late s)."""
+    if not path.exists():
+        return []
+    rows = [line.split() for line in path.read_text().splitlines() if line.strip()]
+    return [(int(c), float(t), float(d)) for c, t, d in rows]
 
 
 def free_port() -> int:
@@ -177,6 +192,20 @@ def main() -> int:
     parser.add_argument(
         "--no-freeze-gc", action="store_true", help="leave the heap unfrozen (LoopConfig.freeze_gc=False)"
     )
+    parser.add_argument(
+        "--watchdog-file",
+        type=Path,
+        default=None,
+        help="dump every thread's stack here whenever a tick ends more than half a period late",
+    )
+    parser.add_argument(
+        "--platform-check",
+        action="store_true",
+        help=(
+            "run bench/wakeup_latency.py beside the loop (one SCHED_FIFO sleeper per CPU, above the "
+            "loop's priority) and say which late ticks coincided with a platform stall"
+        ),
+    )
     args = parser.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -208,6 +237,7 @@ def main() -> int:
         stderr=subprocess.DEVNULL,
     )
     operator: subprocess.Popen[bytes] | None = None
+    checker: subprocess.Popen[bytes] | None = None
     server: uvicorn.Server | None = None
     try:
         wait_port(worker_port)
@@ -215,8 +245,12 @@ def main() -> int:
         collectors: list[Collector] = []
         stations: list[Station] = []
 
+        watchdog = None
+        if args.watchdog_file is not None:
+            watchdog = (1.5 / 30.0, args.watchdog_file.open("w"))  # next tick not done 1.5 periods on
+
         def factory(observer: TickObserver) -> Station:
-            collector = Collector(observer)
+            collector = Collector(observer, watchdog)
             collectors.append(collector)
             horizon = args.episode_ticks + 100
             station = Station(
@@ -257,6 +291,22 @@ def main() -> int:
         while station.sessions.controller_id() is None:
             time.sleep(0.05)
         collector = collectors[0]
+        stalls_path = root / "platform-stalls.txt"
+        if args.platform_check:
+            checker = subprocess.Popen(
+                [
+                    sys.executable,
+                    str(Path(__file__).with_name("wakeup_latency.py")),
+                    "--seconds",
+                    str(duration_s),
+                    "--priority",
+                    str((args.rt_priority or 0) + 1 if args.rt_priority else 1),
+                    "--stalls-out",
+                    str(stalls_path),
+                ],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,  # terminated mid-run: its pool's broken pipes are noise
+            )
         gc_pauses = GcPauses()
         measure_from = time.monotonic()
         episode_stats: list[TickStats] = []
@@ -280,6 +330,8 @@ def main() -> int:
             )
         station.sync_recorder()
     finally:
+        if checker is not None:
+            checker.terminate()
         if operator is not None:
             operator.terminate()
         if server is not None:
@@ -288,6 +340,22 @@ def main() -> int:
         worker.terminate()
         worker.wait(timeout=10)
 
+    stalls = _read_stalls(root / "platform-stalls.txt") if args.platform_check else None
+    report(args, paths, episode_stats, episode_ends, gc_pauses, measure_from, stalls)
+    shutil.rmtree(root, ignore_errors=True)
+    return 0
+
+
+def report(
+    args: argparse.Namespace,
+    paths: list[Path],
+    episode_stats: list[TickStats],
+    episode_ends: list[float],
+    gc_pauses: GcPauses,
+    measure_from: float,
+    stalls: list[tuple[int, float, float]] | None,
+) -> None:
+    """Print the figures of one run, and what was happening around every late tick."""
     episodes = [read_episode(p) for p in paths]
     period_s = 1 / 30
     stats = episode_stats[: args.ticks]
@@ -320,10 +388,25 @@ def main() -> int:
         end = episode_ends[i]
         start = end - stats[i].work_s
         near_gc = [d * 1000 for t, d, _ in gc_pauses.pauses if start - 0.1 <= t <= start]
-        print(
+        line = (
             f"  late tick {i}: late {lateness_ms[i]:.1f} ms, previous tick work "
             f"{work_ms[i - 1] if i else float('nan'):.1f} ms, gc in the 100 ms before: "
             f"{', '.join(f'{d:.1f} ms' for d in near_gc) or 'none'}"
+        )
+        if stalls is not None:
+            # the window from the previous tick's start (its work may have been stretched) to now
+            window_start = start - stats[i].lateness_s - period_s - (work_ms[i - 1] / 1000 if i else 0.0)
+            hits = [(c, d) for c, t, d in stalls if t + d >= window_start and t <= end]
+            line += ", platform stalls then: " + (
+                ", ".join(f"cpu {c} {d * 1000:.1f} ms" for c, d in hits) or "none"
+            )
+        print(line)
+    if stalls is not None:
+        long_stalls = [d for _, _, d in stalls if d > period_s / 2]
+        print(
+            f"platform stalls (a FIFO sleeper woken > 5 ms late): {len(stalls)}, "
+            f"{len(long_stalls)} longer than half a period, max "
+            f"{max((d for _, _, d in stalls), default=0.0) * 1000:.1f} ms"
         )
     gc_pauses.report(measure_from)
     if inputs_ms.size:
@@ -337,8 +420,6 @@ def main() -> int:
             f"p99 {np.percentile(policy_ms, 99):.1f}"
         )
     print(f"episode ticks without a policy action: {no_policy}")
-    shutil.rmtree(root, ignore_errors=True)
-    return 0
 
 
 if __name__ == "__main__":
