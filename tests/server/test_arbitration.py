@@ -353,3 +353,16 @@ def test_sigmoid_gate_extremes_do_not_overflow():
     with np.errstate(all="raise"):
         assert sigmoid_gate(-1e6, np.array([0.0]), 10.0, 0.5)[0] == 0.0
         assert sigmoid_gate(1e6, np.array([0.0]), 10.0, 0.5)[0] == 1.0
+
+
+@given(h=vec7, r=vec7, c=conf)
+def test_compiled_kernel_matches_the_numpy_reference_formula(h, r, c):
+    # The kernel (server.arbitration_kernel) against sigmoid_gate, the readable numpy form of
+    # f(w, M): alpha_tgt = f(S, M) f(C, M) on every group the human is actively controlling.
+    cfg = ArbitrationConfig(deadzone=0.0)
+    out = first_tick(np.array(h), np.array(r), c, config=cfg)
+    gate_s = sigmoid_gate(out.similarity, out.magnitude, cfg.beta, cfg.delta)
+    gate_c = sigmoid_gate(np.full(3, c), out.magnitude, cfg.beta, cfg.delta)
+    expected = np.where(out.intervening, gate_s * gate_c, 1.0)
+    np.testing.assert_allclose(out.alpha_target, expected, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(out.alpha, 0.5 * 1.0 + 0.5 * expected, rtol=1e-12, atol=1e-12)
