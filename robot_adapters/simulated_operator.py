@@ -113,6 +113,11 @@ class SimulatedOperator:
         self.profile = profile or PRESETS["expert"]
         self.rate_hz = control_rate_hz
         self.seed = seed
+        # The input sequence number is the device connection's, not the episode's: like a
+        # browser page, it keeps counting across episodes. (The server ignores an input older
+        # than the last one it accepted, so restarting at 0 each episode silenced the operator
+        # for every episode after the first.)
+        self.seq = 0
         self.reset(seed)
 
     def _ticks(self, seconds: float) -> int:
@@ -133,7 +138,6 @@ class SimulatedOperator:
         self.intervention_ticks = 0
         self.n_interventions = 0
         self.total_intervention_ticks = 0
-        self.seq = 0
         self.last_reason = ""
 
     def step(self, executed: Array) -> OperatorInput:

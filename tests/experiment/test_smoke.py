@@ -81,6 +81,9 @@ def test_collection_went_through_the_arbitration_and_was_recorded(smoke_run):
     assert len(collection) == 2 * 2  # two methods, two episodes
     assert all(e.footer is not None and e.n_ticks > 0 for e in collection)
     assert all(e.columns["policy_available"].all() for e in collection)
+    # The simulated operator streams every tick (zeros while hands are off), as a browser does:
+    # in every episode, not only a round's first (a stale-seq bug once silenced the rest).
+    assert all(e.columns["human_present"].all() for e in collection)
 
 
 def test_report_results_and_database(smoke_run):

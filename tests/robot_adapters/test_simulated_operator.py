@@ -145,3 +145,27 @@ def test_divergence_and_profile_validation() -> None:
     with pytest.raises(ValueError, match="max_groups"):
         OperatorProfile(max_groups=0)
     assert profile_from_name("novice", gain=0.5).gain == 0.5
+
+
+def test_inputs_keep_counting_across_episodes_so_the_server_keeps_accepting_them():
+    # Regression: reset() used to restart seq at 0, and the server's mailbox ignores an input
+    # older than the last accepted one, so every episode after the first lost its operator.
+    from server.operator_session import ClientInfo, InputOutcome, OperatorSessions
+    from server.settings import OperatorConfig
+
+    sessions = OperatorSessions(OperatorConfig())
+    sessions.connect(ClientInfo("sim", "simulated operator", "operator"))
+    assert sessions.claim("sim")
+    adapter = FakeAdapter(FakeConfig(start_noise_m=0.0))
+    adapter.connect()
+    operator = SimulatedOperator(FakeReachExpert(adapter), seed=0)
+    now_s, seqs = 0.0, []
+    for episode in range(3):
+        adapter.reset(seed=episode)
+        operator.reset(episode)
+        for _ in range(20):
+            command = operator.step(np.zeros(7))
+            seqs.append(command.seq)
+            now_s += 1 / 30
+            assert sessions.submit("sim", command, now_s) is InputOutcome.ACCEPTED
+    assert seqs == sorted(set(seqs))
