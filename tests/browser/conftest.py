@@ -29,7 +29,11 @@ def _skip_reason() -> str | None:
     return None
 
 
-@pytest.fixture(scope="session")
+# Package scope, not session: the live server (a real-time MuJoCo station, its worker and the
+# viser view) must stop when the browser tests end, or its 30 Hz loop and render thread keep
+# competing for the CPUs and the GIL with every later test (a timing-sensitive integration test
+# once starved behind it on a loaded 2-core machine).
+@pytest.fixture(scope="package")
 def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
     reason = _skip_reason()
     if reason:
@@ -41,7 +45,7 @@ def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
         yield server
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def browser(live: Any) -> Iterator[Any]:
     from tests.browser.harness import chromium
 
