@@ -56,8 +56,7 @@ def register(sub: Any) -> None:
         metavar="0-19",
         help=(
             "lower this process's CPU priority by N: for a CPU worker sharing cores with the server "
-            "(blendagger up passes 5), so inference does not preempt the server threads whose GIL "
-            "the control loop waits for"
+            "(blendagger up passes 5), so that under contention the server's threads get the cores first"
         ),
     )
     worker.set_defaults(handler=_worker)

@@ -204,8 +204,10 @@ def start_worker(checkpoint: Path, port: int, api_key: str | None, var_dir: Path
     """``blendagger worker`` as a child process; its log goes to ``var/worker.log``.
 
     The worker shares this machine's CPUs with the control loop, so it runs at nice 5: under
-    contention the server's threads (which hold the GIL the loop thread needs) win the core
-    over inference, and the loop's deadlines do not wait on a descheduled GIL holder.
+    contention the server's threads (the loop, and the recorder and websocket threads whose GIL
+    the loop may wait for) win a core over inference. A cheap default, not a measured cure: on
+    the 2-vCPU development container nice 0 vs 5 made no consistent difference to the loop's
+    rare late ticks, which came from the platform (docs/results/benchmarks.md).
     """
     var_dir.mkdir(parents=True, exist_ok=True)
     command = [*_blendagger(), "worker", "--checkpoint", str(checkpoint), "--port", str(port)]
