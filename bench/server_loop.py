@@ -61,6 +61,47 @@ _OPERATOR = textwrap.dedent(
 )
 
 
+class KernelSample:
+    """What the kernel says at the end of a tick's work, read from the loop thread itself.
+
+    ``run_delay_ns``: the loop thread's total time spent runnable but waiting for a CPU
+    (/proc/thread-self/schedstat); ``steal_ms``: per-CPU time the hypervisor ran something else
+    on that vCPU (/proc/stat, 10 ms resolution); ``cpu``: where the loop thread last ran.
+    """
+
+    __slots__ = ("cpu", "run_delay_ns", "steal_ms")
+
+    def __init__(self, run_delay_ns: int, steal_ms: tuple[float, ...], cpu: int) -> None:
+        self.run_delay_ns, self.steal_ms, self.cpu = run_delay_ns, steal_ms, cpu
+
+
+class KernelView:
+    """Cheap re-reads of procfs files kept open (pread at offset 0 regenerates them)."""
+
+    def __init__(self) -> None:
+        self._fds: dict[str, int] = {}
+        self._ms_per_jiffy = 1000.0 / os.sysconf("SC_CLK_TCK")
+
+    def _read(self, path: str) -> str:
+        fd = self._fds.get(path)
+        if fd is None:
+            fd = self._fds[path] = os.open(path, os.O_RDONLY)
+        return os.pread(fd, 1 << 16, 0).decode()
+
+    def sample(self) -> KernelSample | None:
+        try:
+            run_delay_ns = int(self._read("/proc/thread-self/schedstat").split()[1])
+            cpu = int(self._read("/proc/thread-self/stat").rsplit(")", 1)[1].split()[36])
+            steal = tuple(
+                int(line.split()[8]) * self._ms_per_jiffy
+                for line in self._read("/proc/stat").splitlines()
+                if line.startswith("cpu") and line[3:4].isdigit()
+            )
+        except (OSError, IndexError, ValueError):  # not Linux, or no schedstats
+            return None
+        return KernelSample(run_delay_ns, steal, cpu)
+
+
 class Collector:
     """Wraps the app's metrics observer and keeps every tick's stats (appends only)."""
 
@@ -68,12 +109,15 @@ class Collector:
         self.inner = inner
         self.stats: list[TickStats] = []
         self.ended_at: list[float] = []  # monotonic time each tick's stats arrived
+        self.kernel: list[KernelSample | None] = []
+        self._kernel_view = KernelView()  # its files are opened by the loop thread, on first tick
         self.watchdog = watchdog
 
     def on_tick(self, stats: TickStats) -> None:
         self.inner.on_tick(stats)
         self.stats.append(stats)
         self.ended_at.append(time.monotonic())
+        self.kernel.append(self._kernel_view.sample())
         if self.watchdog is not None:
             # faulthandler's watchdog is a C thread that needs no GIL: if the loop does not
             # report its next tick in time, every thread's stack is dumped while it is stalled.
@@ -311,6 +355,7 @@ def main() -> int:
         measure_from = time.monotonic()
         episode_stats: list[TickStats] = []
         episode_ends: list[float] = []
+        episode_kernel: list[KernelSample | None] = []
         paths = []
         for i in range(n_episodes):
             station.start_episode(
@@ -321,9 +366,11 @@ def main() -> int:
                 time.sleep(0.05)
             summary = station.stop_episode()
             paths.append(summary.path)
-            ticks = list(zip(collector.stats[begin:], collector.ended_at[begin:], strict=False))
-            episode_stats += [s for s, _ in ticks if s.in_episode]
-            episode_ends += [t for s, t in ticks if s.in_episode]
+            kept = (collector.stats[begin:], collector.ended_at[begin:], collector.kernel[begin:])
+            ticks = list(zip(*kept, strict=False))
+            episode_stats += [s for s, _, _ in ticks if s.in_episode]
+            episode_ends += [t for s, t, _ in ticks if s.in_episode]
+            episode_kernel += [k for s, _, k in ticks if s.in_episode]
             print(
                 f"episode {i}: {summary.n_ticks} ticks, {summary.policy_unavailable_ticks} without policy",
                 flush=True,
@@ -341,9 +388,95 @@ def main() -> int:
         worker.wait(timeout=10)
 
     stalls = _read_stalls(root / "platform-stalls.txt") if args.platform_check else None
-    report(args, paths, episode_stats, episode_ends, gc_pauses, measure_from, stalls)
+    report(args, paths, episode_stats, episode_ends, episode_kernel, gc_pauses, measure_from, stalls)
     shutil.rmtree(root, ignore_errors=True)
     return 0
+
+
+def describe_work(stats: list[TickStats], i: int, median_cpu_s: float) -> str:
+    if i < 0:
+        return "none"
+    s, u = stats[i], stats[i].work_usage
+    return (
+        f"work {s.work_s * 1000:.1f} ms (cpu {u.cpu_s * 1000:.1f} = "
+        f"{u.cpu_s / median_cpu_s:.1f}x the median, off-cpu {s.off_cpu_s * 1000:.1f}, "
+        f"switches {u.voluntary_switches} voluntary / {u.involuntary_switches} involuntary, "
+        f"page faults {u.page_faults})"
+    )
+
+
+def _kernel_deltas(kernel: list[KernelSample | None], i: int) -> tuple[float, float, int] | None:
+    """Run-queue wait since the previous tick's end, and steal since two ticks ago (ms)."""
+    if i < 2 or kernel[i] is None or kernel[i - 1] is None or kernel[i - 2] is None:
+        return None
+    now, prev, prev2 = kernel[i], kernel[i - 1], kernel[i - 2]
+    assert now is not None and prev is not None and prev2 is not None
+    run_delay_ms = (now.run_delay_ns - prev.run_delay_ns) / 1e6
+    steal_ms = sum(a - b for a, b in zip(now.steal_ms, prev2.steal_ms, strict=False))
+    return run_delay_ms, steal_ms, now.cpu
+
+
+def describe_kernel(kernel: list[KernelSample | None], i: int) -> str:
+    deltas = _kernel_deltas(kernel, i)
+    if deltas is None:
+        return "kernel counters: n/a"
+    run_delay_ms, steal_ms, cpu = deltas
+    return f"run-queue wait {run_delay_ms:.1f} ms, steal (all vCPUs) {steal_ms:.0f} ms, on cpu {cpu}"
+
+
+def long_work_cause(stats: TickStats, run_queue_wait_s: float | None, median_cpu_s: float) -> str:
+    """Why one tick's work took long; ``run_queue_wait_s`` over the cycle that contains it."""
+    u = stats.work_usage
+    if u.cpu_s >= stats.off_cpu_s:
+        if u.cpu_s > 3 * median_cpu_s:
+            return "previous tick's work ran long on CPU, over 3x the median tick's CPU (host slower)"
+        return "previous tick's work ran long on CPU"
+    if run_queue_wait_s is not None and run_queue_wait_s >= stats.off_cpu_s / 2:
+        return "previous tick waited in this kernel's run queue (another task on its CPU)"
+    if u.voluntary_switches:
+        return "previous tick off CPU, not queued: blocked (lock / GIL / I/O) or its vCPU descheduled"
+    return "previous tick's vCPU not running (hypervisor)"
+
+
+def _run_queue_wait_s(kernel: list[KernelSample | None], i: int) -> float | None:
+    deltas = _kernel_deltas(kernel, i)
+    return None if deltas is None else deltas[0] / 1000.0
+
+
+def late_tick_cause(
+    stats: list[TickStats],
+    kernel: list[KernelSample | None],
+    i: int,
+    period_s: float,
+    median_cpu_s: float,
+    depth: int = 0,
+) -> str:
+    """Why tick ``i`` started late, from the previous tick's usage and the kernel's counters.
+
+    Either the previous tick finished past this tick's deadline, by at least half of this tick's
+    lateness (its own work was long, or it started late itself and the delay carried over), or
+    the wake-up was late. For long work: CPU time well over the median tick's is the same code
+    running slower (the host); off-CPU time is split by the kernel's run-queue wait (this kernel
+    ran something else there) and, when not queued, by voluntary switches (a block, or a vCPU
+    descheduled while the thread waited; the two cannot be told apart from inside the guest)
+    or none (the vCPU not running). Involuntary switches are not used: ``--platform-check``'s
+    sleepers, above the loop's priority, cause about one per millisecond of work by design.
+    For a late wake-up: run-queue wait means this kernel; none means the timer fired late.
+    """
+    now = stats[i]
+    if i > 0 and depth < 5:
+        prev = stats[i - 1]
+        # how far past this tick's deadline the previous tick finished
+        prev_end_s = max(0.0, prev.lateness_s) + prev.work_s - period_s * (1 + now.missed_ticks)
+        if prev_end_s >= now.lateness_s / 2:
+            if prev.work_s > period_s / 2:
+                return long_work_cause(prev, _run_queue_wait_s(kernel, i - 1), median_cpu_s)
+            earlier = late_tick_cause(stats, kernel, i - 1, period_s, median_cpu_s, depth + 1)
+            return earlier if earlier.endswith("(carried over)") else f"{earlier} (carried over)"
+    wait_s = _run_queue_wait_s(kernel, i)
+    if wait_s is not None and wait_s > now.lateness_s / 2:
+        return "late wake-up: waited in this kernel's run queue"
+    return "late wake-up: timer late, no run-queue wait (vCPU not running)"
 
 
 def report(
@@ -351,6 +484,7 @@ def report(
     paths: list[Path],
     episode_stats: list[TickStats],
     episode_ends: list[float],
+    episode_kernel: list[KernelSample | None],
     gc_pauses: GcPauses,
     measure_from: float,
     stalls: list[tuple[int, float, float]] | None,
@@ -382,16 +516,32 @@ def report(
         f"tick work ms  p50 {np.percentile(work_ms, 50):.3f}  p99 {np.percentile(work_ms, 99):.3f}  "
         f"max {work_ms.max():.3f}"
     )
+    cpu_ms = np.array([s.work_usage.cpu_s for s in stats]) * 1000.0
+    off_ms = np.array([s.off_cpu_s for s in stats]) * 1000.0
+    print(
+        f"  of which the loop thread ran (cpu) ms p50 {np.percentile(cpu_ms, 50):.3f}  "
+        f"p99 {np.percentile(cpu_ms, 99):.3f}  max {cpu_ms.max():.3f}; was not running (off-cpu) ms "
+        f"p50 {np.percentile(off_ms, 50):.3f}  p99 {np.percentile(off_ms, 99):.3f}  max {off_ms.max():.3f}; "
+        f"context switches per tick: {np.mean([s.work_usage.voluntary_switches for s in stats]):.1f} "
+        f"voluntary, {np.mean([s.work_usage.involuntary_switches for s in stats]):.2f} involuntary"
+    )
     period_ms = period_s * 1000.0
     late = [i for i, ms in enumerate(lateness_ms) if ms > period_ms / 2]
-    for i in late[:20]:
+    causes: dict[str, int] = {}
+    for n_printed, i in enumerate(late):
+        median_cpu_s = float(np.median(cpu_ms)) / 1000.0
+        cause = late_tick_cause(stats, episode_kernel, i, period_s, median_cpu_s)
+        causes[cause] = causes.get(cause, 0) + 1
+        if n_printed >= 20:
+            continue
         end = episode_ends[i]
         start = end - stats[i].work_s
         near_gc = [d * 1000 for t, d, _ in gc_pauses.pauses if start - 0.1 <= t <= start]
         line = (
-            f"  late tick {i}: late {lateness_ms[i]:.1f} ms, previous tick work "
-            f"{work_ms[i - 1] if i else float('nan'):.1f} ms, gc in the 100 ms before: "
-            f"{', '.join(f'{d:.1f} ms' for d in near_gc) or 'none'}"
+            f"  late tick {i}: late {lateness_ms[i]:.1f} ms, "
+            f"previous tick {describe_work(stats, i - 1, median_cpu_s)}, "
+            f"{describe_kernel(episode_kernel, i)}, gc in the 100 ms before: "
+            f"{', '.join(f'{d:.1f} ms' for d in near_gc) or 'none'}; cause: {cause}"
         )
         if stalls is not None:
             # the window from the previous tick's start (its work may have been stretched) to now
@@ -401,6 +551,8 @@ def report(
                 ", ".join(f"cpu {c} {d * 1000:.1f} ms" for c, d in hits) or "none"
             )
         print(line)
+    if causes:
+        print("late ticks by cause: " + "; ".join(f"{n} {c}" for c, n in sorted(causes.items())))
     if stalls is not None:
         long_stalls = [d for _, _, d in stalls if d > period_s / 2]
         print(

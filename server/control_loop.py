@@ -38,6 +38,7 @@ from server.operator_session import OperatorSessions
 from server.protocol import StateSnapshot
 from server.recorder import Recorder
 from server.settings import StationConfig
+from server.thread_usage import thread_usage
 
 log = logging.getLogger(__name__)
 
@@ -228,6 +229,7 @@ class ControlLoop:
     def tick(self, now_s: float | None = None, lateness_s: float = 0.0, missed: int = 0) -> TickRecord | None:
         """One tick. Returns the recorded tick, or ``None`` outside an episode."""
         start_s = self._clock() if now_s is None else now_s
+        usage_at_start = thread_usage()
         self.run_commands()
         overrun = lateness_s > self.config.loop.overrun_s or missed > 0
         self.n_overruns += missed + (1 if overrun and missed == 0 else 0)
@@ -266,6 +268,7 @@ class ControlLoop:
                     policy_ok,
                     reply_latency,
                     input_latency,
+                    thread_usage() - usage_at_start,
                 )
             )
         self._last_start_s = start_s

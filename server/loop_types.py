@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Protocol
 
 from server.episode_format import EpisodeHeader
+from server.thread_usage import ZERO_USAGE, ThreadUsage
 
 
 @dataclass(frozen=True)
@@ -22,6 +23,13 @@ class TickStats:
     policy_available: bool
     policy_latency_s: float | None  # a chunk reply arrived this tick after this long
     input_to_command_s: float | None  # for the first tick that applied a new operator input
+    # what the loop thread used during ``work_s``: ``work_s - work_usage.cpu_s`` is time it was not
+    # running (see server.thread_usage for how to read the counters)
+    work_usage: ThreadUsage = ZERO_USAGE
+
+    @property
+    def off_cpu_s(self) -> float:
+        return max(0.0, self.work_s - self.work_usage.cpu_s)
 
 
 class TickObserver(Protocol):

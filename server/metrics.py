@@ -25,23 +25,31 @@ class LoopMetrics:
     def __init__(self, registry: CollectorRegistry | None = None) -> None:
         self.registry = registry or CollectorRegistry()
         r = self.registry
-        self.period = Histogram(
-            "blendagger_loop_period_seconds",
-            "Time between tick starts",
-            buckets=_PERIOD_BUCKETS_S,
-            registry=r,
+
+        def histogram(name: str, documentation: str, buckets: tuple[float, ...]) -> Histogram:
+            return Histogram(name, documentation, buckets=buckets, registry=r)
+
+        self.period = histogram(
+            "blendagger_loop_period_seconds", "Time between tick starts", _PERIOD_BUCKETS_S
         )
-        self.lateness = Histogram(
+        self.lateness = histogram(
             "blendagger_loop_lateness_seconds",
             "How late a tick started after its deadline",
-            buckets=_LATENESS_BUCKETS_S,
-            registry=r,
+            _LATENESS_BUCKETS_S,
         )
-        self.work = Histogram(
-            "blendagger_loop_work_seconds",
-            "Time spent inside a tick",
-            buckets=_LATENESS_BUCKETS_S,
-            registry=r,
+        self.work = histogram("blendagger_loop_work_seconds", "Time spent inside a tick", _LATENESS_BUCKETS_S)
+        # work = cpu + off-cpu: a slow tick with a large off-CPU part waited (a lock, another
+        # process on its CPU, its vCPU descheduled by the host); one with a large CPU part computed
+        self.work_cpu = histogram(
+            "blendagger_loop_work_cpu_seconds",
+            "CPU time the loop thread used inside a tick",
+            _LATENESS_BUCKETS_S,
+        )
+        self.off_cpu = histogram(
+            "blendagger_loop_work_off_cpu_seconds",
+            "Time inside a tick when the loop thread was not running (blocked, preempted, or its "
+            "vCPU descheduled by the host)",
+            _LATENESS_BUCKETS_S,
         )
         self.overruns = Counter(
             "blendagger_loop_overruns_total", "Ticks that overran or were missed", registry=r
@@ -52,17 +60,15 @@ class LoopMetrics:
             "Episode ticks that had no policy action (the robot held)",
             registry=r,
         )
-        self.policy_latency = Histogram(
+        self.policy_latency = histogram(
             "blendagger_policy_latency_seconds",
             "Inference latency (EMA seen by the chunk broker)",
-            buckets=_LATENCY_BUCKETS_S,
-            registry=r,
+            _LATENCY_BUCKETS_S,
         )
-        self.input_latency = Histogram(
+        self.input_latency = histogram(
             "blendagger_operator_input_to_command_seconds",
             "From receiving an operator input to the adapter command that applied it",
-            buckets=_LATENESS_BUCKETS_S,
-            registry=r,
+            _LATENESS_BUCKETS_S,
         )
         self.clients = Gauge(
             "blendagger_connected_clients", "Connected operator/watcher websockets", registry=r
@@ -77,6 +83,8 @@ class LoopMetrics:
             self.period.observe(stats.interval_s)
         self.lateness.observe(max(0.0, stats.lateness_s))
         self.work.observe(stats.work_s)
+        self.work_cpu.observe(stats.work_usage.cpu_s)
+        self.off_cpu.observe(stats.off_cpu_s)
         if stats.overrun or stats.missed_ticks:
             self.overruns.inc(max(1, stats.missed_ticks))
         if stats.input_to_command_s is not None:

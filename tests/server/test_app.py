@@ -77,6 +77,11 @@ def test_health_metrics_and_static(env: Env) -> None:
     time.sleep(0.2)
     text = env.client.get("/metrics").text
     assert "blendagger_loop_period_seconds_bucket" in text
+    # the loop thread's own CPU time and its off-CPU time are measured, not left at zero
+    names = ("blendagger_loop_work_cpu_seconds_sum", "blendagger_loop_work_off_cpu_seconds_sum")
+    sums = {line.split()[0]: float(line.split()[1]) for line in text.splitlines() if line.startswith(names)}
+    assert sums["blendagger_loop_work_cpu_seconds_sum"] > 0.0
+    assert sums["blendagger_loop_work_off_cpu_seconds_sum"] >= 0.0
     assert "blendagger_connected_clients" in text
     assert env.client.get("/").status_code == 200
     assert env.client.get("/api/scene-view").status_code == 404  # started without the 3D view

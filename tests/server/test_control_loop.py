@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 import threading
 import time
 from dataclasses import replace
@@ -255,3 +256,31 @@ def test_training_target_switches_between_episodes_only(tmp_path: Path) -> None:
         station.stop_episode()
     finally:
         station.close()
+
+
+class _KeepStats:
+    def __init__(self) -> None:
+        self.stats: list[Any] = []
+
+    def on_tick(self, stats: Any) -> None:
+        self.stats.append(stats)
+
+
+def test_tick_stats_say_when_the_loop_thread_was_not_running(tmp_path: Path) -> None:
+    """A tick that blocks (here the adapter sleeps in observe) shows up as off-CPU time with a
+    voluntary context switch; the CPU time never exceeds the tick's wall time."""
+    observer = _KeepStats()
+    adapter = FakeAdapter(FakeConfig(observe_latency_s=0.03))
+    with Station(fast_config(tmp_path), adapter, ScriptedPolicy(), observer=observer) as station:
+        start(station)
+        for _ in range(3):
+            station.loop.tick()
+        station.stop_episode()
+    ticks = [s for s in observer.stats if s.in_episode]
+    assert len(ticks) == 3
+    for stats in ticks:
+        assert 0.0 <= stats.work_usage.cpu_s <= stats.work_s + 1e-3
+    for stats in ticks[1:]:  # the first tick acts on the reset's observation and does not observe
+        assert stats.off_cpu_s >= 0.025  # the 30 ms sleep, less timer slack
+        if sys.platform == "linux":
+            assert stats.work_usage.voluntary_switches >= 1
