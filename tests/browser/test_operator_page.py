@@ -131,6 +131,7 @@ def test_held_keys_move_the_end_effector_and_lower_alpha_of_their_group(
     claim(page)
     page.click("#btn-start")
     page.wait_for_selector('body[data-episode="running"]', state="attached", timeout=30_000)
+    assert page.is_disabled("#btn-start") and page.is_enabled("#btn-stop")
     wait_until(lambda: not live.station.snapshot().holding, 10, "the policy's first chunk")
     page.wait_for_timeout(300)
     assert all(a > 0.95 for a in page_alpha(page)), "no intervention yet: the policy holds every group"
@@ -157,6 +158,7 @@ def test_held_keys_move_the_end_effector_and_lower_alpha_of_their_group(
     page.keyboard.up("KeyD")
     page.click("#btn-stop")
     page.wait_for_selector('body[data-episode="idle"]', state="attached", timeout=10_000)
+    assert page.is_enabled("#btn-start") and page.is_disabled("#btn-stop")
     page.click("#btn-release")
     page.wait_for_selector('body[data-you-control="false"]', state="attached", timeout=5_000)
     assert attempted == []

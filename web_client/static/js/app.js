@@ -113,6 +113,10 @@ function render() {
   document.body.dataset.episode = s.episode_state;
   $("btn-claim").disabled = Boolean(s.you_control);
   $("btn-release").disabled = !s.you_control;
+  // Only the controller starts and stops episodes (the server refuses anyone else, and a start
+  // while one runs); the buttons say so instead of answering with an error.
+  $("btn-start").disabled = !s.you_control || s.episode_state !== "idle";
+  $("btn-stop").disabled = !s.you_control || s.episode_state !== "running";
   const hold = holdBanner(s);
   const banner = $("hold-banner");
   banner.hidden = hold === null;
