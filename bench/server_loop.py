@@ -27,6 +27,7 @@ import tempfile
 import textwrap
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -61,6 +62,7 @@ _OPERATOR = textwrap.dedent(
 )
 
 
+@dataclass(frozen=True, slots=True)
 class KernelSample:
     """What the kernel says at the end of a tick's work, read from the loop thread itself.
 
@@ -69,10 +71,9 @@ class KernelSample:
     on that vCPU (/proc/stat, 10 ms resolution); ``cpu``: where the loop thread last ran.
     """
 
-    __slots__ = ("cpu", "run_delay_ns", "steal_ms")
-
-    def __init__(self, run_delay_ns: int, steal_ms: tuple[float, ...], cpu: int) -> None:
-        self.run_delay_ns, self.steal_ms, self.cpu = run_delay_ns, steal_ms, cpu
+    run_delay_ns: int
+    steal_ms: tuple[float, ...]
+    cpu: int
 
 
 class KernelView:
