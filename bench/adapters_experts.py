@@ -10,7 +10,7 @@ import argparse
 import time
 
 from robot_adapters.demos import run_expert_episode
-from robot_adapters.experts import make_expert
+from robot_adapters.expert_registry import make_expert
 from robot_adapters.mujoco_sim import MujocoAdapter, MujocoConfig
 from robot_adapters.tasks import TASKS
 

@@ -9,8 +9,8 @@ import time
 
 import numpy as np
 
-from server.arbitration import ArbitrationConfig, ArbitrationState, arbitrate, mode_from_name
-from server.protocol import InferReply, decode, encode
+from server.core.arbitration import ArbitrationConfig, ArbitrationState, arbitrate, mode_from_name
+from server.core.protocol import InferReply, decode, encode
 
 
 def percentiles_us(samples_s: list[float]) -> tuple[float, float, float]:

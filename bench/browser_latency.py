@@ -1,6 +1,6 @@
 """End-to-end latency from a browser input event to the adapter command, over loopback.
 
-Starts the real server (``server.app``) with the MuJoCo adapter and a still policy, opens the
+Starts the real server (``server.lab.app``) with the MuJoCo adapter and a still policy, opens the
 operator page in Debian's headless Chromium, claims control, starts an episode, then presses
 and releases a key ``--trials`` times. For each press it measures, on the machine's wall
 clock (browser and server share it):

@@ -35,15 +35,15 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from server.commands import WORKER_NICENESS
-from server.episode_format import EpisodeSource, read_episode
-from server.loop_types import TickObserver, TickStats
+from server.cli.commands import WORKER_NICENESS
+from server.core.episode_format import EpisodeSource, read_episode
+from server.station.loop_types import TickObserver, TickStats
 
 _OPERATOR = textwrap.dedent(
     """
     import math, sys, threading, time
     from websockets.sync.client import connect
-    from server.protocol import OperatorAction, OperatorCommand, OperatorInput, encode
+    from server.core.protocol import OperatorAction, OperatorCommand, OperatorInput, encode
     url, rate_hz, duration_s = sys.argv[1], float(sys.argv[2]), float(sys.argv[3])
     with connect(url, max_size=2**20) as ws:
         threading.Thread(target=lambda: [None for _ in ws], daemon=True).start()  # drain snapshots
@@ -174,14 +174,14 @@ def wait_port(port: int, timeout_s: float = 120.0) -> None:
 
 def blendagger() -> list[str]:
     exe = shutil.which("blendagger")
-    return [exe] if exe else [sys.executable, "-m", "server.cli"]
+    return [exe] if exe else [sys.executable, "-m", "server.cli.main"]
 
 
 def train_checkpoint(root: Path) -> Path:
-    from robot_adapters.experts import make_expert
+    from robot_adapters.expert_registry import make_expert
     from robot_adapters.mujoco_sim import MujocoAdapter, MujocoConfig
-    from server.settings import BrokerConfig, LoopConfig, StationConfig
-    from server.station import Station
+    from server.station.settings import BrokerConfig, LoopConfig, StationConfig
+    from server.station.station import Station
 
     adapter = MujocoAdapter(MujocoConfig(task="lift"))
     adapter.connect()
@@ -258,9 +258,9 @@ def main() -> int:
 
     from policy_worker.client import RemotePolicy
     from robot_adapters.mujoco_sim import MujocoAdapter, MujocoConfig
-    from server.app import create_app
-    from server.settings import LoopConfig, ServerSettings, StationConfig
-    from server.station import Station
+    from server.lab.app import create_app
+    from server.station.settings import LoopConfig, ServerSettings, StationConfig
+    from server.station.station import Station
 
     root = Path(tempfile.mkdtemp(prefix="bench-server-loop-"))
     checkpoint = args.checkpoint or train_checkpoint(root)

@@ -40,7 +40,7 @@ import numpy.typing as npt
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from robot_adapters.mujoco_sim import MujocoAdapter, MujocoConfig
-from server.thread_usage import thread_usage
+from server.station.thread_usage import thread_usage
 
 Array = npt.NDArray[np.float64]
 

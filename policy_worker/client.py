@@ -1,4 +1,4 @@
-"""A thin, torch-free websocket client of the policy worker implementing ``server.policy.Policy``.
+"""A thin, torch-free websocket client of the policy worker implementing ``server.core.policy.Policy``.
 
 Synchronous (``websockets.sync``), so the server's chunk-broker thread can call it directly; one
 lock serialises requests. Each request waits at most ``timeout_s`` for the reply with its
@@ -21,8 +21,8 @@ from websockets.exceptions import ConnectionClosed, InvalidHandshake, InvalidSta
 from websockets.sync.client import ClientConnection, connect
 
 from policy_worker.errors import PolicyConnectionError, PolicyTimeout, RemotePolicyError
-from server import protocol as p
-from server.policy import ActionChunk, Observation, Policy, PolicySpec
+from server.core import protocol as p
+from server.core.policy import ActionChunk, Observation, Policy, PolicySpec
 
 
 class RemotePolicy(Policy):

@@ -2,7 +2,7 @@
 
 A sample is anchored at one tick t of one episode: the observation history (t - T_o + 1 ... t)
 and the chunk of recorded ``training_target`` actions (t ... t + T_p - 1), so ``actions[0]`` is
-the action for the newest observation's tick (as in ``server.protocol.InferReply``). As in Chi
+the action for the newest observation's tick (as in ``server.core.protocol.InferReply``). As in Chi
 et al.'s diffusion policy, indices before the episode start repeat the first tick and indices
 after its end repeat the last one.
 
@@ -27,7 +27,7 @@ import numpy.typing as npt
 
 from policy_worker.config import DR_SETTINGS, ModelConfig
 from policy_worker.errors import ConfigError, DatasetError
-from server.episode_format import Episode, EpisodeHeader, EpisodeSource, iter_episodes
+from server.core.episode_format import Episode, EpisodeHeader, EpisodeSource, iter_episodes
 
 log = logging.getLogger(__name__)
 Array = npt.NDArray[Any]

@@ -1,4 +1,4 @@
-"""The in-process diffusion policy: ``server.policy.Policy`` over a loaded checkpoint."""
+"""The in-process diffusion policy: ``server.core.policy.Policy`` over a loaded checkpoint."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ import torch
 
 from policy_worker.checkpoint import LoadedCheckpoint, load_checkpoint
 from policy_worker.errors import ObservationError
-from server.policy import ActionChunk, Observation, Policy, PolicySpec
+from server.core.policy import ActionChunk, Observation, Policy, PolicySpec
 
 Array = npt.NDArray[Any]
 log = logging.getLogger(__name__)

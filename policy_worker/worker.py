@@ -1,4 +1,4 @@
-"""The policy server (``blendagger worker``): websocket + msgpack with ``server.protocol``.
+"""The policy server (``blendagger worker``): websocket + msgpack with ``server.core.protocol``.
 
 Every connection first receives ``ServerMetadata``; then it may send ``infer``, ``confidence``,
 ``reset`` and ``load`` (hot reload: the new checkpoint is loaded off the loop and swapped in;
@@ -33,7 +33,7 @@ from websockets.http11 import Request, Response
 
 from policy_worker.errors import CheckpointError, ConfigError, ObservationError
 from policy_worker.local_policy import LocalDiffusionPolicy
-from server import protocol as p
+from server.core import protocol as p
 
 log = logging.getLogger(__name__)
 
@@ -203,7 +203,7 @@ class PolicyWorker:
 
 
 def _decode_payload(payload: object) -> p.Message:
-    """``server.protocol.decode`` on an already unpacked frame."""
+    """``server.core.protocol.decode`` on an already unpacked frame."""
     if not isinstance(payload, dict):
         raise p.MalformedFrame(f"a frame must be a map, got {type(payload).__name__}")
     if payload.get("v") != p.PROTOCOL_VERSION:

@@ -18,8 +18,8 @@ from typing import Any
 import numpy as np
 
 from robot_adapters.mujoco_sim import MujocoAdapter, MujocoConfig
-from server.arbitration import DofGroups
-from server.episode_format import (
+from server.core.arbitration import DofGroups
+from server.core.episode_format import (
     EpisodeFooter,
     EpisodeHeader,
     EpisodeSource,
@@ -126,7 +126,7 @@ def record_demos(
     Seeds ``seed, seed + 1, ...`` are tried in order; failed attempts are skipped. Raises
     ``DemoError`` when ``max_attempts`` (default ``2 * episodes + 5``) run out first.
     """
-    from robot_adapters.experts import make_expert
+    from robot_adapters.expert_registry import make_expert
 
     if episodes < 1:
         raise ValueError("episodes must be >= 1")

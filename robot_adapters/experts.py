@@ -1,10 +1,11 @@
-"""Scripted experts from privileged simulator state; they implement ``server.policy.Policy``.
+"""Scripted experts from privileged simulator state; they implement ``server.core.policy.Policy``.
 
 Each expert is a small phase machine over the live robosuite state (object poses, joint
 angles). Phases advance on state conditions, never on how often ``infer`` is called, except
 for short settle counts while the gripper closes or opens. ``act()`` returns the expert's
 action for the current state (the simulated operator uses it as its plan); ``infer`` wraps
-it as a one-step chunk with confidence 1. Use :func:`make_expert` to pick one by task.
+it as a one-step chunk with confidence 1. ``robot_adapters.expert_registry.make_expert`` picks one
+by task.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import numpy as np
 import numpy.typing as npt
 
 from robot_adapters.rotations import matrix_to_axis_angle, rot_z, yaw_of_matrix
-from server.policy import ActionChunk, Observation, Policy, PolicySpec
+from server.core.policy import ActionChunk, Observation, Policy, PolicySpec
 
 Array = npt.NDArray[Any]
 R_DOWN = np.diag([1.0, -1.0, -1.0])  # gripper pointing down; the fingers close along the site's x
@@ -297,20 +298,3 @@ class DoorExpert(ScriptedExpert):
         if hinge_q > self.open_rad:
             return self.move(self.eef()[0], self._grasp_rot(), -1.0)
         return self.move(target, self._grasp_rot(), 1.0)
-
-
-def make_expert(adapter: Any) -> ScriptedExpert:
-    """The scripted expert for the adapter's task (a connected ``MujocoAdapter``)."""
-    from robot_adapters.cupboard_expert import CupboardExpert
-
-    task = getattr(getattr(adapter, "task", None), "name", None)
-    experts: dict[str, type[ScriptedExpert]] = {
-        "lift": LiftExpert,
-        "pick_place_can": PickPlaceExpert,
-        "door": DoorExpert,
-        "cupboard_stowing": CupboardExpert,
-    }
-    if task not in experts:
-        valid = ", ".join(sorted(experts))
-        raise ExpertError(f"no scripted expert for task {task!r}; experts exist for: {valid}")
-    return experts[task](adapter)

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from server.policy import ActionChunk, Observation, Policy, PolicySpec
+from server.core.policy import ActionChunk, Observation, Policy, PolicySpec
 
 Array = npt.NDArray[Any]
 

@@ -10,7 +10,7 @@ Every adapter calls :func:`clamp_command` before it sends anything. Rules, in or
    box within one tick is shortened to reach the face (and zeroed outside it, if it points out).
 5. The gripper is clipped to ``[gripper_min, gripper_max]``.
 
-No clock, no I/O, no globals (like :mod:`server.arbitration`).
+No clock, no I/O, no globals (like :mod:`server.core.arbitration`).
 """
 
 from __future__ import annotations

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from server.protocol import OperatorInput
+from server.core.protocol import OperatorInput
 
 Array = npt.NDArray[Any]
 GROUPS = ((0, 1), (2,), (3, 4, 5))  # xy, z, rot: the arbitration's default DoF groups
@@ -168,7 +168,7 @@ class SimulatedOperator:
         )
 
     def human_action(self, command: OperatorInput) -> Array | None:
-        """(7,) action for ``server.arbitration.arbitrate`` (``None`` when hands are off)."""
+        """(7,) action for ``server.core.arbitration.arbitrate`` (``None`` when hands are off)."""
         if not self.intervening and not command.gripper_active:
             return None
         return np.array([*command.twist, command.gripper])

@@ -9,8 +9,8 @@ from types import ModuleType
 
 import pytest
 
-from server.loop_types import TickStats
-from server.thread_usage import ThreadUsage
+from server.station.loop_types import TickStats
+from server.station.thread_usage import ThreadUsage
 
 PERIOD_S = 1 / 30
 MEDIAN_CPU_S = 0.005

@@ -14,7 +14,8 @@ def _modules_after(statement: str) -> set[str]:
 
 def test_importing_server_does_not_import_torch():
     modules = _modules_after(
-        "import server, server.arbitration, server.protocol, server.episode_format, server.policy"
+        "import server, server.core.arbitration, server.core.protocol, server.core.episode_format,"
+        " server.core.policy"
     )
     assert "torch" not in modules
     assert "fastapi" not in modules
@@ -26,14 +27,14 @@ def test_importing_robot_adapters_does_not_import_torch():
 
 def test_cli_help_and_version():
     out = subprocess.run(
-        [sys.executable, "-m", "server.cli", "--help"], check=True, capture_output=True, text=True
+        [sys.executable, "-m", "server.cli.main", "--help"], check=True, capture_output=True, text=True
     )
     assert "version" in out.stdout
     version = subprocess.run(
-        [sys.executable, "-m", "server.cli", "version"], check=True, capture_output=True, text=True
+        [sys.executable, "-m", "server.cli.main", "version"], check=True, capture_output=True, text=True
     )
     assert version.stdout.startswith("blendagger ")
 
 
 def test_cli_help_does_not_import_torch():
-    assert "torch" not in _modules_after("from server.cli import build_parser; build_parser()")
+    assert "torch" not in _modules_after("from server.cli.main import build_parser; build_parser()")

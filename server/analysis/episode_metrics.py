@@ -38,12 +38,12 @@ from server.analysis.interventions import (
 )
 from server.analysis.responsiveness import DEFAULT_TOLERANCE, matching_ticks, response_latencies
 from server.analysis.state_distance import StateDistanceConfig, StateIndex
-from server.episode_format import Episode, EpisodeFooter, EpisodeHeader, EpisodeSource
+from server.core.episode_format import Episode, EpisodeFooter, EpisodeHeader, EpisodeSource
 
 FloatArray = npt.NDArray[np.float64]
 
 DEFAULT_JOINT_KEY = "robot0_joint_pos"
-# The arbitration's default DoF groups (server.arbitration.DofGroups), by recorded group name.
+# The arbitration's default DoF groups (server.core.arbitration.DofGroups), by recorded group name.
 _GROUP_INDICES = {"xy": (0, 1), "z": (2,), "rot": (3, 4, 5)}
 
 

@@ -28,7 +28,7 @@ from server.analysis.episode_metrics import (
 )
 from server.analysis.exceptions import AnalysisError
 from server.analysis.results import ExperimentResults
-from server.episode_format import (
+from server.core.episode_format import (
     EPISODE_SUFFIX,
     Episode,
     EpisodeFormatError,

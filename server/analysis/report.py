@@ -31,7 +31,7 @@ from server.analysis.results import (
     responsiveness_by_method,
     success_table,
 )
-from server.episode_format import Episode
+from server.core.episode_format import Episode
 
 
 def _fmt(value: float, digits: int = 2) -> str:

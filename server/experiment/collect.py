@@ -12,11 +12,11 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from server.episode_format import EpisodeSource
+from server.core.episode_format import EpisodeSource
 from server.experiment.config import MethodSpec
 from server.experiment.evaluate import run_sim_episode
 from server.experiment.sim_station import SimClock, completed_episode, fresh_episode_id, make_station
-from server.operator_session import ClientInfo
+from server.station.operator_session import ClientInfo
 
 OPERATOR_CLIENT = "simulated-operator"
 
@@ -36,7 +36,7 @@ def collect_episodes(
     """One episode per seed (skipping seeds already recorded); a summary per episode."""
     import numpy as np
 
-    from robot_adapters.experts import make_expert
+    from robot_adapters.expert_registry import make_expert
     from robot_adapters.simulated_operator import SimulatedOperator, profile_from_name
 
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -8,7 +8,7 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any, Final
 
-from server.arbitration import MODE_FROM_NAME, TrainingTarget
+from server.core.arbitration import MODE_FROM_NAME, TrainingTarget
 
 
 class ExperimentConfigError(ValueError):

@@ -1,4 +1,4 @@
-"""Writes a finished (or resumed) experiment into the lab database (``server.db``).
+"""Writes a finished (or resumed) experiment into the lab database (``server.lab.db``).
 
 One experiment row, one lineage per method, one round per (method, round) with the checkpoint
 it collected with and the first training seed's fine-tuned checkpoint, evaluation results, and
@@ -14,7 +14,10 @@ from typing import Any
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from server.db import (
+from server.core.episode_format import EPISODE_SUFFIX, read_header_footer
+from server.experiment.config import ExperimentConfig
+from server.experiment.paths import Paths
+from server.lab.db import (
     Checkpoint,
     CheckpointKind,
     Database,
@@ -25,8 +28,6 @@ from server.db import (
     Round,
     RoundStatus,
 )
-from server.episode_format import EPISODE_SUFFIX, read_header_footer
-from server.experiment.config import ExperimentConfig
 
 
 def _checkpoint(session: Session, path: str, kind: CheckpointKind, parent: Checkpoint | None) -> Checkpoint:
@@ -64,8 +65,6 @@ def _episodes(session: Session, directory: Path, round_row: Round | None) -> Non
 
 def record_experiment(url: str, config: ExperimentConfig, root: Path, steps: dict[str, Any]) -> int:
     """Upsert the experiment in ``root`` into the database at ``url``; returns its id."""
-    from server.experiment.runner import Paths
-
     paths = Paths(root)
     database = Database(url)
     database.create_all()

@@ -31,6 +31,8 @@ from pathlib import Path
 from typing import Any
 
 from server.experiment.config import ExperimentConfig, ExperimentConfigError, MethodSpec, SeedPlan
+from server.experiment.paths import Paths
+from server.experiment.records import record_experiment
 
 log = logging.getLogger(__name__)
 
@@ -62,39 +64,6 @@ class Ledger:
         tmp = self.path.with_suffix(".tmp")
         tmp.write_text(json.dumps({"steps": self.steps}, indent=1, default=str))
         os.replace(tmp, self.path)
-
-
-@dataclass(frozen=True)
-class Paths:
-    root: Path
-
-    @property
-    def demos(self) -> Path:
-        return self.root / "demos"
-
-    @property
-    def base_checkpoint(self) -> Path:
-        return self.root / "base" / "checkpoint"
-
-    @property
-    def base_evaluation(self) -> Path:
-        return self.root / "base" / "evaluation"
-
-    def round_dir(self, method: MethodSpec, round_index: int) -> Path:
-        return self.root / "methods" / method.name / f"round_{round_index}"
-
-    def episodes(self, method: MethodSpec, round_index: int) -> Path:
-        return self.round_dir(method, round_index) / "episodes"
-
-    def checkpoint(self, method: MethodSpec, round_index: int, seed: int) -> Path:
-        return self.round_dir(method, round_index) / f"seed_{seed}" / "checkpoint"
-
-    def evaluation(self, method: MethodSpec, round_index: int, seed: int) -> Path:
-        return self.round_dir(method, round_index) / f"seed_{seed}" / "evaluation"
-
-    def lineage_data(self, method: MethodSpec, round_index: int) -> tuple[Path, ...]:
-        """What fine-tuning round ``round_index`` of ``method`` trains on."""
-        return (self.demos, *(self.episodes(method, r) for r in range(1, round_index + 1)))
 
 
 class ExperimentRunner:
@@ -309,8 +278,6 @@ class ExperimentRunner:
     def _record_database(self, ledger: Ledger) -> None:
         if self.database_url is None:
             return
-        from server.experiment.records import record_experiment
-
         record_experiment(self.database_url, self.config, self.paths.root, ledger.steps)
 
 

@@ -12,9 +12,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from server.arbitration import ArbitrationConfig, TrainingTarget
-from server.episode_format import EPISODE_SUFFIX, read_header_footer
-from server.settings import BrokerConfig, LoopConfig, StationConfig
+from server.core.arbitration import ArbitrationConfig, TrainingTarget
+from server.core.episode_format import EPISODE_SUFFIX, read_header_footer
+from server.station.settings import BrokerConfig, LoopConfig, StationConfig
 
 
 @dataclass
@@ -56,7 +56,7 @@ def make_station(
 
     from policy_worker.local_policy import LocalDiffusionPolicy
     from robot_adapters.mujoco_sim import MujocoAdapter, MujocoConfig
-    from server.station import Station
+    from server.station.station import Station
 
     torch.set_num_threads(1)  # batch-1 inference; more threads only contend on a shared CPU
     policy = LocalDiffusionPolicy.from_checkpoint(checkpoint, seed=seed)

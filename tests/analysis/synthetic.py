@@ -1,6 +1,6 @@
 """Small synthetic episodes for the analysis tests, written with the real ``EpisodeWriter``.
 
-A collection episode runs the real arbitration (``server.arbitration.arbitrate``) tick by tick:
+A collection episode runs the real arbitration (``server.core.arbitration.arbitrate``) tick by tick:
 a scripted policy pushes +x, an operator pushes +y during given tick spans, and the joint angles
 integrate the executed action through a fixed linear map, so everything the analysis reads is
 what the server would have recorded.
@@ -15,8 +15,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from server.arbitration import ArbitrationConfig, ArbitrationState, arbitrate, mode_from_name
-from server.episode_format import EpisodeFooter, EpisodeHeader, EpisodeSource, EpisodeWriter, TickRecord
+from server.core.arbitration import ArbitrationConfig, ArbitrationState, arbitrate, mode_from_name
+from server.core.episode_format import EpisodeFooter, EpisodeHeader, EpisodeSource, EpisodeWriter, TickRecord
 
 Array = npt.NDArray[Any]
 

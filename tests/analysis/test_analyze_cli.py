@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from server.analysis.results import ExperimentResults
-from server.cli import main
-from server.episode_format import EpisodeFooter, EpisodeSource
+from server.cli.main import main
+from server.core.episode_format import EpisodeFooter, EpisodeSource
 from tests.analysis.synthetic import arbitrated_columns, demo_columns, header, write_columns
 
 METHODS = ("blendagger", "hg_dagger")

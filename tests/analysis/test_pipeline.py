@@ -9,7 +9,7 @@ import pytest
 
 from server.analysis import AnalysisError
 from server.analysis.pipeline import analyze_episodes, load_episodes
-from server.episode_format import EpisodeFooter, EpisodeSource, read_episode, read_header_footer
+from server.core.episode_format import EpisodeFooter, EpisodeSource, read_episode, read_header_footer
 from tests.analysis.synthetic import arbitrated_columns, header, write_columns
 
 
@@ -70,7 +70,7 @@ def test_the_analysis_imports_neither_torch_nor_matplotlib() -> None:
     import sys
 
     code = (
-        "import sys, server.analysis, server.experiment_cli; "
+        "import sys, server.analysis, server.cli.experiment; "
         "print(sorted({'torch', 'matplotlib'} & set(sys.modules)))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=60)

@@ -1,7 +1,7 @@
 """A live blendagger server with the MuJoCo adapter and Debian's headless Chromium.
 
 Shared by the browser tests (``tests/browser``) and ``bench/browser_latency.py``. The server
-is the real app (``server.app.create_app``) served by uvicorn on a free loopback port, with
+is the real app (``server.lab.app.create_app``) served by uvicorn on a free loopback port, with
 the 3D view on another; the policy is :class:`StillPolicy` (a real policy that asks for no
 motion, so any motion of the end effector comes from the operator). The adapter records the
 wall-clock time of every command it sends (:class:`RecordingMujocoAdapter`).
@@ -24,7 +24,7 @@ import numpy.typing as npt
 
 from robot_adapters.base import SentCommand
 from robot_adapters.mujoco_sim import MujocoAdapter, MujocoConfig
-from server.policy import ActionChunk, Observation, Policy, PolicySpec
+from server.core.policy import ActionChunk, Observation, Policy, PolicySpec
 
 CHROMIUM_ARGS = (
     "--headless",
@@ -132,10 +132,10 @@ def live_server(var_dir: Path, task: str = "lift", scene_view: bool = True) -> I
     """The app on a free port with the MuJoCo adapter; stopped on exit."""
     import uvicorn
 
-    from server.app import create_app
-    from server.loop_types import TickObserver
-    from server.settings import OperatorConfig, ServerSettings, StationConfig
-    from server.station import Station
+    from server.lab.app import create_app
+    from server.station.loop_types import TickObserver
+    from server.station.settings import OperatorConfig, ServerSettings, StationConfig
+    from server.station.station import Station
 
     adapter = RecordingMujocoAdapter(MujocoConfig(task=task))
     port = free_port()

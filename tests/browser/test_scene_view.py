@@ -1,4 +1,4 @@
-"""server.scene_view without a browser: frames, validation, and what a viser client receives."""
+"""server.lab.scene_view without a browser: frames, validation, and what a viser client receives."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import numpy as np
 import numpy.typing as npt
 import pytest
 
-from server.protocol import StateSnapshot
-from server.scene_view import (
+from server.core.protocol import StateSnapshot
+from server.lab.scene_view import (
     SceneFrame,
     SceneView,
     SceneViewConfig,
@@ -155,7 +155,7 @@ class _CameraSim:
 
 
 def test_camera_images_travel_at_a_fraction_of_the_frame_rate() -> None:
-    from server.scene_view import adapter_source
+    from server.lab.scene_view import adapter_source
 
     model = mujoco.MjModel.from_xml_string(ARM_XML)
     sim = _CameraSim(model)

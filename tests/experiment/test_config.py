@@ -58,14 +58,14 @@ def test_seed_ranges_are_disjoint():
 
 
 def _experiment_args(*argv: str):
-    from server.cli import build_parser
+    from server.cli.main import build_parser
 
     return build_parser().parse_args(["experiment", "--out", "unused", *argv])
 
 
 def test_cli_methods_override_a_config_file_only_when_given(tmp_path):
+    from server.cli.experiment import config_from_args
     from server.experiment.config import ABLATION_METHODS
-    from server.experiment_cli import config_from_args
 
     path = tmp_path / "config.json"
     path.write_text(json.dumps(profile("cpu", "door", ("hg_dagger",)).to_json()))

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from server.episode_format import EpisodeSource, iter_episodes
+from server.core.episode_format import EpisodeSource, iter_episodes
 from server.experiment.config import SeedPlan, profile
 from server.experiment.runner import ExperimentRunner, Ledger, Paths
 
@@ -94,7 +94,7 @@ def test_report_results_and_database(smoke_run):
     assert results
     from sqlalchemy import func, select
 
-    from server.db import Database, EpisodeRow, Lineage, Round
+    from server.lab.db import Database, EpisodeRow, Lineage, Round
 
     database = Database(f"sqlite:///{out / 'experiment.db'}")
     with database.session() as session:

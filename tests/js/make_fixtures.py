@@ -1,6 +1,6 @@
 """Write the fixture bytes the JavaScript tests compare against (``tests/js/fixtures/``).
 
-Frames come from ``server.protocol.encode``, so the page's msgpack encoder is checked against
+Frames come from ``server.core.protocol.encode``, so the page's msgpack encoder is checked against
 the Python protocol byte for byte. The SpaceMouse reports are byte layouts of 3Dconnexion HID
 input reports (report id 1/2: three int16 LE; id 1 with 12 bytes: six axes; id 3: button
 bitmask), built here from known axis values because no device is attached to CI.
@@ -22,7 +22,7 @@ import numpy as np
 if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from server import protocol
+from server.core import protocol
 
 FIXTURE_DIR = Path(__file__).resolve().parent / "fixtures"
 
@@ -93,7 +93,13 @@ def _episode_bytes() -> tuple[bytes, dict[str, Any]]:
     """A small episode written by the Python writer (two tick blocks and a footer)."""
     import tempfile
 
-    from server.episode_format import EpisodeFooter, EpisodeHeader, EpisodeSource, EpisodeWriter, TickRecord
+    from server.core.episode_format import (
+        EpisodeFooter,
+        EpisodeHeader,
+        EpisodeSource,
+        EpisodeWriter,
+        TickRecord,
+    )
 
     header = EpisodeHeader(
         episode_id="fixture",

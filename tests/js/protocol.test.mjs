@@ -20,7 +20,7 @@ test("the page speaks the Python protocol's version", () => {
   assert.equal(PROTOCOL_VERSION, fixtures.protocol_version);
 });
 
-test("OperatorInput bytes equal server.protocol.encode's", () => {
+test("OperatorInput bytes equal server.core.protocol.encode's", () => {
   assert.ok(fixtures.operator_input.length >= 4);
   for (const { args, hex: expected } of fixtures.operator_input) {
     const bytes = encodeOperatorInput({
@@ -34,7 +34,7 @@ test("OperatorInput bytes equal server.protocol.encode's", () => {
   }
 });
 
-test("OperatorCommand bytes equal server.protocol.encode's for every action", () => {
+test("OperatorCommand bytes equal server.core.protocol.encode's for every action", () => {
   assert.deepEqual(fixtures.operator_command.map((c) => c.action), [...OPERATOR_ACTIONS]);
   for (const { action, client_time_ms: t, hex: expected } of fixtures.operator_command) {
     assert.equal(hex(encodeOperatorCommand(action, t)), expected, action);

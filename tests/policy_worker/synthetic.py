@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from server.episode_format import EpisodeFooter, EpisodeHeader, EpisodeSource, EpisodeWriter, TickRecord
+from server.core.episode_format import EpisodeFooter, EpisodeHeader, EpisodeSource, EpisodeWriter, TickRecord
 
 GROUPS = ("xy", "z", "rpy")
 STEP_M = 0.015  # position change per unit action per tick (m)

@@ -7,8 +7,8 @@ import sys
 from pathlib import Path
 
 from policy_worker.checkpoint import read_checkpoint_config
-from server.cli import main
-from server.episode_format import EpisodeSource
+from server.cli.main import main
+from server.core.episode_format import EpisodeSource
 from tests.policy_worker.synthetic import write_episode
 
 
@@ -38,8 +38,8 @@ def test_train_then_fine_tune_from_the_cli(tmp_path: Path) -> None:
 def test_worker_niceness_is_bounded_and_up_lowers_the_co_located_worker(tmp_path: Path) -> None:
     import pytest
 
-    from server.cli import build_parser
-    from server.commands import WORKER_NICENESS, start_worker
+    from server.cli.commands import WORKER_NICENESS, start_worker
+    from server.cli.main import build_parser
 
     parser = build_parser()
     assert parser.parse_args(["worker", "--checkpoint", "c"]).nice == 0

@@ -10,7 +10,7 @@ import pytest
 from policy_worker.config import ModelConfig
 from policy_worker.dataset import AnchorKind, BatchSampler, EpisodeDataset, load_episodes, resolve_layout
 from policy_worker.errors import ConfigError
-from server.episode_format import EpisodeSource
+from server.core.episode_format import EpisodeSource
 from tests.policy_worker.synthetic import write_episode
 
 

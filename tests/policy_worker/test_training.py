@@ -12,8 +12,8 @@ from policy_worker.checkpoint import load_checkpoint
 from policy_worker.config import ModelConfig, TrainConfig
 from policy_worker.local_policy import LocalDiffusionPolicy
 from policy_worker.training import fine_tune, train_policy
-from server.episode_format import EpisodeSource
-from server.policy import Observation
+from server.core.episode_format import EpisodeSource
+from server.core.policy import Observation
 from tests.policy_worker.synthetic import STEP_M, expert_action, expert_chunk, write_episode
 
 # Tolerances: mean absolute error over a predicted 16-step chunk, per DoF group, on held-out

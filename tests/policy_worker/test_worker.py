@@ -17,8 +17,8 @@ from websockets.sync.server import serve as sync_serve
 from policy_worker.client import RemotePolicy
 from policy_worker.errors import PolicyConnectionError, PolicyTimeout, RemotePolicyError
 from policy_worker.worker import PolicyWorker, WorkerConfig, WorkerThread
-from server import protocol as p
-from server.policy import Observation
+from server.core import protocol as p
+from server.core.policy import Observation
 
 
 def _obs(t: int = 2) -> dict[str, npt.NDArray[Any]]:

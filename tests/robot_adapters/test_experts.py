@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 
 from robot_adapters.demos import record_demos, run_expert_episode
-from robot_adapters.experts import ExpertError, LiftExpert, make_expert
+from robot_adapters.expert_registry import make_expert
+from robot_adapters.experts import ExpertError, LiftExpert
 from robot_adapters.mujoco_sim import MujocoAdapter, MujocoConfig
-from server.cli import build_parser
-from server.episode_format import EpisodeSource, read_episode
+from server.cli.main import build_parser
+from server.core.episode_format import EpisodeSource, read_episode
 
 pytest.importorskip("robosuite")
 
@@ -76,7 +77,7 @@ def test_demos_cli_is_registered() -> None:
 def test_simulated_operator_on_lift(lift: MujocoAdapter, mode: str) -> None:
     from robot_adapters.reference_policies import DriftingPolicy
     from robot_adapters.simulated_operator import SimulatedOperator
-    from server.arbitration import ArbitrationConfig, ArbitrationState, arbitrate, mode_from_name
+    from server.core.arbitration import ArbitrationConfig, ArbitrationState, arbitrate, mode_from_name
 
     config = ArbitrationConfig()
     counts = {}

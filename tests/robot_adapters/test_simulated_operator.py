@@ -15,7 +15,7 @@ from robot_adapters.simulated_operator import (
     divergence,
     profile_from_name,
 )
-from server.arbitration import ArbitrationConfig, ArbitrationState, arbitrate, mode_from_name
+from server.core.arbitration import ArbitrationConfig, ArbitrationState, arbitrate, mode_from_name
 
 MODES = ("blendagger", "hg_dagger", "fixed_alpha", "without_uncertainty")
 
@@ -150,8 +150,8 @@ def test_divergence_and_profile_validation() -> None:
 def test_inputs_keep_counting_across_episodes_so_the_server_keeps_accepting_them():
     # Regression: reset() used to restart seq at 0, and the server's mailbox ignores an input
     # older than the last accepted one, so every episode after the first lost its operator.
-    from server.operator_session import ClientInfo, InputOutcome, OperatorSessions
-    from server.settings import OperatorConfig
+    from server.station.operator_session import ClientInfo, InputOutcome, OperatorSessions
+    from server.station.settings import OperatorConfig
 
     sessions = OperatorSessions(OperatorConfig())
     sessions.connect(ClientInfo("sim", "simulated operator", "operator"))

@@ -8,7 +8,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from server.policy import ActionChunk, Observation, Policy, PolicySpec
+from server.core.policy import ActionChunk, Observation, Policy, PolicySpec
 
 FAKE_OBSERVATION_SHAPES = {
     "robot0_eef_pos": (3,),

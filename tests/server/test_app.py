@@ -13,10 +13,8 @@ from fastapi.testclient import TestClient
 from starlette.websockets import WebSocketDisconnect
 
 from robot_adapters.fake import FakeAdapter
-from server.app import create_app
-from server.episode_format import read_episode
-from server.loop_types import TickObserver
-from server.protocol import (
+from server.core.episode_format import read_episode
+from server.core.protocol import (
     PROTOCOL_VERSION,
     Ack,
     ErrorCode,
@@ -28,8 +26,10 @@ from server.protocol import (
     decode,
     encode,
 )
-from server.settings import ServerSettings, StationConfig
-from server.station import Station
+from server.lab.app import create_app
+from server.station.loop_types import TickObserver
+from server.station.settings import ServerSettings, StationConfig
+from server.station.station import Station
 from tests.server.fakes import ScriptedPolicy
 
 STAFF = "staff-token-for-tests-0123456789"

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from server.arbitration import (
+from server.core.arbitration import (
     MODE_FROM_NAME,
     ArbitrationConfig,
     ArbitrationError,
@@ -357,7 +357,7 @@ def test_sigmoid_gate_extremes_do_not_overflow():
 
 @given(h=vec7, r=vec7, c=conf)
 def test_compiled_kernel_matches_the_numpy_reference_formula(h, r, c):
-    # The kernel (server.arbitration_kernel) against sigmoid_gate, the readable numpy form of
+    # The kernel (server.core.arbitration_kernel) against sigmoid_gate, the readable numpy form of
     # f(w, M): alpha_tgt = f(S, M) f(C, M) on every group the human is actively controlling.
     cfg = ArbitrationConfig(deadzone=0.0)
     out = first_tick(np.array(h), np.array(r), c, config=cfg)

@@ -8,9 +8,9 @@ import numpy as np
 import numpy.typing as npt
 import pytest
 
-from server.chunk_broker import ChunkBroker
-from server.policy import ActionChunk, Observation
-from server.settings import BrokerConfig
+from server.core.policy import ActionChunk, Observation
+from server.station.chunk_broker import ChunkBroker
+from server.station.settings import BrokerConfig
 from tests.server.fakes import ScriptedPolicy
 
 PERIOD_S = 1 / 30

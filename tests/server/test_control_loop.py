@@ -14,13 +14,13 @@ import numpy.typing as npt
 import pytest
 
 from robot_adapters.fake import FakeAdapter, FakeConfig
-from server.arbitration import ArbitrationState, arbitrate, mode_from_name
-from server.episode_format import EpisodeSource, read_episode
-from server.operator_session import ClientInfo, InputOutcome
-from server.protocol import OperatorInput
-from server.recorder import EpisodeEvent
-from server.settings import BrokerConfig, LoopConfig, StationConfig
-from server.station import Station, StationError
+from server.core.arbitration import ArbitrationState, arbitrate, mode_from_name
+from server.core.episode_format import EpisodeSource, read_episode
+from server.core.protocol import OperatorInput
+from server.station.operator_session import ClientInfo, InputOutcome
+from server.station.recorder import EpisodeEvent
+from server.station.settings import BrokerConfig, LoopConfig, StationConfig
+from server.station.station import Station, StationError
 from tests.server.fakes import ScriptedPolicy
 
 
@@ -239,8 +239,8 @@ def test_loop_is_never_blocked_by_slow_inference(tmp_path: Path) -> None:
 
 
 def test_training_target_switches_between_episodes_only(tmp_path: Path) -> None:
-    from server.arbitration import TrainingTarget
-    from server.control_loop import ControlLoopError
+    from server.core.arbitration import TrainingTarget
+    from server.station.control_loop import ControlLoopError
 
     station = Station(fast_config(tmp_path), FakeAdapter(), ScriptedPolicy())
     station.start()

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from server.episode_format import (
+from server.core.episode_format import (
     EpisodeFooter,
     EpisodeFormatError,
     EpisodeHeader,

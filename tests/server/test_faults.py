@@ -13,10 +13,10 @@ from pathlib import Path
 import numpy as np
 
 from robot_adapters.fake import FakeAdapter, FakeConfig
-from server.episode_format import EpisodeSource, read_episode
-from server.recorder import Recorder
-from server.settings import BrokerConfig, LoopConfig, StationConfig
-from server.station import Station
+from server.core.episode_format import EpisodeSource, read_episode
+from server.station.recorder import Recorder
+from server.station.settings import BrokerConfig, LoopConfig, StationConfig
+from server.station.station import Station
 from tests.server.fakes import ScriptedPolicy
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -26,9 +26,9 @@ _SERVER = textwrap.dedent(
     import sys, time
     from pathlib import Path
     from robot_adapters.fake import FakeAdapter
-    from server.episode_format import EpisodeSource
-    from server.settings import StationConfig
-    from server.station import Station
+    from server.core.episode_format import EpisodeSource
+    from server.station.settings import StationConfig
+    from server.station.station import Station
     from tests.server.fakes import ScriptedPolicy
 
     directory = Path(sys.argv[1])

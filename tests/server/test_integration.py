@@ -26,14 +26,14 @@ pytest.importorskip("torch")
 
 from fastapi.testclient import TestClient
 
-from robot_adapters.experts import make_expert
+from robot_adapters.expert_registry import make_expert
 from robot_adapters.mujoco_sim import MujocoAdapter, MujocoConfig
-from server.app import create_app
-from server.episode_format import EpisodeSource, read_episode
-from server.loop_types import TickObserver
-from server.protocol import Ack, OperatorAction, OperatorCommand, OperatorInput, StateSnapshot, encode
-from server.settings import BrokerConfig, LoopConfig, ServerSettings, StationConfig
-from server.station import Station
+from server.core.episode_format import EpisodeSource, read_episode
+from server.core.protocol import Ack, OperatorAction, OperatorCommand, OperatorInput, StateSnapshot, encode
+from server.lab.app import create_app
+from server.station.loop_types import TickObserver
+from server.station.settings import BrokerConfig, LoopConfig, ServerSettings, StationConfig
+from server.station.station import Station
 from tests.server.test_app import recv_until
 from tests.server.test_control_loop import recompute_alphas
 
@@ -60,7 +60,7 @@ def _wait_port(port: int, timeout_s: float = 90.0) -> None:
 
 def _blendagger() -> list[str]:
     exe = shutil.which("blendagger")
-    return [exe] if exe else [sys.executable, "-m", "server.cli"]
+    return [exe] if exe else [sys.executable, "-m", "server.cli.main"]
 
 
 @dataclass

@@ -6,7 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from server.operator_session import (
+from server.core.protocol import OperatorInput
+from server.station.operator_session import (
     ClientInfo,
     InputOutcome,
     OperatorSessionError,
@@ -14,8 +15,7 @@ from server.operator_session import (
     TokenBucket,
     is_stale,
 )
-from server.protocol import OperatorInput
-from server.settings import BrokerConfig, LoopConfig, OperatorConfig, ServerSettings, StationConfig
+from server.station.settings import BrokerConfig, LoopConfig, OperatorConfig, ServerSettings, StationConfig
 
 
 def value(seq: int, x: float = 0.5) -> OperatorInput:

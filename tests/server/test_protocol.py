@@ -8,7 +8,7 @@ import msgpack
 import numpy as np
 import pytest
 
-from server import protocol as p
+from server.core import protocol as p
 
 OBS = {
     "robot0_eef_pos": np.arange(6, dtype=np.float32).reshape(2, 3),

@@ -8,9 +8,9 @@ import pytest
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
 
-from server.api import include_lab_routers
-from server.api.deps import get_optional_station
-from server.lab import LabConfig, LabContext
+from server.lab.api import include_lab_routers
+from server.lab.api.deps import get_optional_station
+from server.lab.context import LabConfig, LabContext
 from tests.server.lab.standins import StandInStation
 
 STAFF_TOKEN = "staff-token-for-the-lab-tests-0123"

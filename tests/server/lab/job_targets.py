@@ -6,12 +6,12 @@ import os
 from pathlib import Path
 from typing import Any
 
-from server.jobs import JobFailed, ProgressReporter
+from server.lab.jobs import JobFailed, ProgressReporter
 
 
 def count_ticks(report: ProgressReporter, *, paths: list[str]) -> dict[str, Any]:
     """A real small job: read episode files, report progress per file, return tick counts."""
-    from server.episode_format import read_episode
+    from server.core.episode_format import read_episode
 
     counts = {}
     for i, path in enumerate(paths):
@@ -65,7 +65,7 @@ def fake_evaluate(
 ) -> dict[str, Any]:
     """Real rollouts on the fake adapter with a proportional reaching policy (no MuJoCo, no torch)."""
     from robot_adapters.fake import FakeAdapter
-    from server.rollouts import RolloutConfig, RolloutRecording, run_rollouts
+    from server.lab.rollouts import RolloutConfig, RolloutRecording, run_rollouts
     from tests.server.lab.policies import ReachPolicy
 
     recording = RolloutRecording(Path(record_dir), task, id_prefix)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from server.policy import ActionChunk, Observation, Policy, PolicySpec
+from server.core.policy import ActionChunk, Observation, Policy, PolicySpec
 
 SHAPES: dict[str, tuple[int, ...]] = {
     "robot0_eef_pos": (3,),

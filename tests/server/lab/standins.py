@@ -1,7 +1,7 @@
 """Real stand-ins for the lab tests: a station that records real episode files, synthetic episodes.
 
-``StandInStation`` implements what the lab routers use of ``server.station.Station`` and writes
-genuine ``server.episode_format`` files (a few deterministic ticks per episode), so stop,
+``StandInStation`` implements what the lab routers use of ``server.station.station.Station`` and writes
+genuine ``server.core.episode_format`` files (a few deterministic ticks per episode), so stop,
 discard, export and fine-tuning read real data.
 """
 
@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from server.episode_format import EpisodeFooter, EpisodeHeader, EpisodeSource, EpisodeWriter, TickRecord
+from server.core.episode_format import EpisodeFooter, EpisodeHeader, EpisodeSource, EpisodeWriter, TickRecord
 
 OBS_SHAPES = {"robot0_eef_pos": (3,), "object-state": (6,)}
 GROUPS = ("xy", "z", "rot")
@@ -23,7 +23,7 @@ ACTION_DIM = 7
 
 
 class StandInStationError(RuntimeError):
-    """Like ``server.station.StationError``: a request the station cannot carry out."""
+    """Like ``server.station.station.StationError``: a request the station cannot carry out."""
 
 
 @dataclass(frozen=True)
@@ -120,7 +120,7 @@ def write_synthetic_episode(
 
 
 class StandInRecorder:
-    """Like ``server.recorder.Recorder``'s naming: where an episode's file lives."""
+    """Like ``server.station.recorder.Recorder``'s naming: where an episode's file lives."""
 
     def __init__(self, directory: Path) -> None:
         self.directory = directory

@@ -12,10 +12,10 @@ from fastapi import FastAPI
 from fastapi.routing import APIRoute
 from fastapi.testclient import TestClient
 
-from server.api import LAB_ROUTERS
-from server.auth import STAFF_TOKEN_ENV, AuthError, AuthService, load_or_create_staff_token, token_digest
-from server.db import Database, default_database_url
-from server.lab import LabContext
+from server.lab.api import LAB_ROUTERS
+from server.lab.auth import STAFF_TOKEN_ENV, AuthError, AuthService, load_or_create_staff_token, token_digest
+from server.lab.context import LabContext
+from server.lab.db import Database, default_database_url
 from tests.server.lab.conftest import STAFF_TOKEN, ok
 
 

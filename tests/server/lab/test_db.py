@@ -10,7 +10,7 @@ import pytest
 from sqlalchemy import select, text
 from sqlalchemy.exc import IntegrityError
 
-from server.db import (
+from server.lab.db import (
     Checkpoint,
     CheckpointKind,
     Database,
@@ -157,7 +157,7 @@ def test_postgresql_round_trip() -> None:
             pass
     except Exception as exc:
         pytest.skip(f"no PostgreSQL server reachable at {url}: {exc}")
-    from server.db import Base
+    from server.lab.db import Base
 
     Base.metadata.drop_all(db.engine)
     try:
@@ -174,8 +174,8 @@ def test_rest_flow_on_postgresql(tmp_path: Path) -> None:
         pytest.skip(f"set {PG_URL_ENV} to run against PostgreSQL")
     from fastapi.testclient import TestClient
 
-    from server.db import Base
-    from server.lab import LabConfig, LabContext
+    from server.lab.context import LabConfig, LabContext
+    from server.lab.db import Base
     from tests.server.lab.conftest import STAFF_TOKEN, collect, make_app, new_round, ok
     from tests.server.lab.standins import StandInStation
 

@@ -6,9 +6,9 @@ from pathlib import Path
 
 from fastapi.testclient import TestClient
 
-from server.db import EpisodeRow, EpisodeStatus
-from server.episode_format import EpisodeSource, read_episode
-from server.lab import LabContext
+from server.core.episode_format import EpisodeSource, read_episode
+from server.lab.context import LabContext
+from server.lab.db import EpisodeRow, EpisodeStatus
 from tests.server.lab.conftest import STAFF_TOKEN, collect, make_app, new_round, ok
 from tests.server.lab.standins import StandInStation
 

@@ -6,7 +6,7 @@ import json
 
 from fastapi.testclient import TestClient
 
-from server.arbitration import MODE_FROM_NAME
+from server.core.arbitration import MODE_FROM_NAME
 from tests.server.lab.conftest import new_round, ok
 
 

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
-from server.episode_format import COLUMN_NAMES, EpisodeSource, read_episode
-from server.export_hdf5 import EpisodeLabels, ExportError, export_episodes
+from server.core.episode_format import COLUMN_NAMES, EpisodeSource, read_episode
+from server.lab.export_hdf5 import EpisodeLabels, ExportError, export_episodes
 from tests.server.lab.conftest import collect, new_round, ok
 from tests.server.lab.standins import StandInStation, write_synthetic_episode
 
@@ -94,8 +94,8 @@ def test_export_round_and_experiment_over_rest(
 
 
 def test_export_refuses_nothing_and_missing_files(tmp_path: Path) -> None:
-    from server.db import EpisodeRow, EpisodeStatus
-    from server.export_hdf5 import export_episode_rows
+    from server.lab.db import EpisodeRow, EpisodeStatus
+    from server.lab.export_hdf5 import export_episode_rows
 
     with pytest.raises(ExportError, match="no complete"):
         export_episode_rows([], tmp_path / "x.hdf5", {})

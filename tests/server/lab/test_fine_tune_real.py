@@ -13,8 +13,8 @@ from typing import Any
 import pytest
 from fastapi.testclient import TestClient
 
-from server.episode_format import EpisodeSource, read_episode
-from server.lab import DEFAULT_EVALUATE_TARGET, DEFAULT_FINE_TUNE_TARGET, LabContext
+from server.core.episode_format import EpisodeSource, read_episode
+from server.lab.context import DEFAULT_EVALUATE_TARGET, DEFAULT_FINE_TUNE_TARGET, LabContext
 from tests.server.lab.conftest import STAFF_TOKEN, collect, make_app, new_round, ok
 from tests.server.lab.standins import StandInStation, write_synthetic_episode
 

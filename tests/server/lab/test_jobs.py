@@ -14,11 +14,11 @@ import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import select
 
-from server.db import Database, Job, JobKind, JobStatus, default_database_url, fetch
-from server.jobs import JobContext, JobFailed, JobRunner, run_in_subprocess
-from server.lab import LabContext
-from server.lab_jobs import WorkerCheckpointLoader
-from server.protocol import Ack, ErrorCode, ErrorMessage, LoadRequest, ServerMetadata, decode, encode
+from server.core.protocol import Ack, ErrorCode, ErrorMessage, LoadRequest, ServerMetadata, decode, encode
+from server.lab.context import LabContext
+from server.lab.db import Database, Job, JobKind, JobStatus, default_database_url, fetch
+from server.lab.jobs import JobContext, JobFailed, JobRunner, run_in_subprocess
+from server.lab.worker_loader import WorkerCheckpointLoader
 from tests.server.lab.conftest import TARGETS, collect, new_round, ok
 from tests.server.lab.standins import write_synthetic_episode
 
@@ -352,7 +352,7 @@ def test_job_in_a_rolled_back_transaction_never_runs(runner: tuple[Database, Job
 
 
 def test_restart_fails_the_interrupted_fine_tune_and_its_round(client: TestClient, lab: LabContext) -> None:
-    from server.db import Round, RoundStatus
+    from server.lab.db import Round, RoundStatus
 
     round_id = new_round(client)["round"]["id"]
     with lab.db.transaction() as session:
@@ -374,8 +374,8 @@ def test_restart_fails_the_interrupted_fine_tune_and_its_round(client: TestClien
 
 
 def test_job_priority_from_the_environment(lab_config: Any, monkeypatch: pytest.MonkeyPatch) -> None:
-    from server.db import LabError
-    from server.lab import JOB_PRIORITY_ENV
+    from server.lab.context import JOB_PRIORITY_ENV
+    from server.lab.db import LabError
 
     monkeypatch.setenv(JOB_PRIORITY_ENV, "idle")
     context = LabContext.open(lab_config)

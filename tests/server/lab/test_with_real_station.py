@@ -1,4 +1,4 @@
-"""The lab routers inside the real app (``server.app.create_app``) with a real-time Station on the
+"""The lab routers inside the real app (``server.lab.app.create_app``) with a real-time Station on the
 fake adapter: episodes started over REST are recorded by the real recorder, indexed through the
 station's listener, labelled and exported."""
 
@@ -15,11 +15,11 @@ import pytest
 from fastapi.testclient import TestClient
 
 from robot_adapters.fake import FakeAdapter
-from server.app import create_app
-from server.episode_format import read_episode
-from server.loop_types import TickObserver
-from server.settings import ServerSettings, StationConfig
-from server.station import Station
+from server.core.episode_format import read_episode
+from server.lab.app import create_app
+from server.station.loop_types import TickObserver
+from server.station.settings import ServerSettings, StationConfig
+from server.station.station import Station
 from tests.server.fakes import ScriptedPolicy
 from tests.server.lab.conftest import STAFF_TOKEN, ok
 
@@ -106,7 +106,7 @@ def test_collect_label_and_export_on_a_real_station(real: tuple[TestClient, Stat
 
 def test_operator_started_episode_is_indexed(real: tuple[TestClient, Station]) -> None:
     client, station = real
-    from server.episode_format import EpisodeSource
+    from server.core.episode_format import EpisodeSource
 
     station.start_episode(
         episode_id="from-page", task="reach", seed=1, source=EpisodeSource.COLLECTION, metadata={}

@@ -198,7 +198,7 @@ function buildSettingsForm() {
 
 // ------------------------------------------------------------------------------- 3D view
 
-const DEFAULT_SCENE_PORT = 8081; // server.settings.ServerSettings.scene_view_port
+const DEFAULT_SCENE_PORT = 8081; // server.station.settings.ServerSettings.scene_view_port
 
 /**
  * Where the viser 3D view is served, in order: the page's `?scene=` parameter (`off`: none), a

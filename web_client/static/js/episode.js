@@ -1,4 +1,4 @@
-// Reader for server/episode_format.py files (for the staff page's per-episode plots).
+// Reader for server/core/episode_format.py files (for the staff page's per-episode plots).
 //
 // record := u32 LE payload length | u32 LE CRC32 of payload | msgpack payload; the first record
 // is the header, then "ticks" blocks of column arrays (openpi ndarray layout), then a footer.

@@ -1,7 +1,7 @@
-// The operator-facing half of server/protocol.py, for the browser.
+// The operator-facing half of server/core/protocol.py, for the browser.
 //
 // Frames are msgpack maps {"type", "v", <fields in dataclass order>}; encodings here are byte
-// for byte what `server.protocol.encode` produces (tests/js/test_protocol.mjs checks fixtures
+// for byte what `server.core.protocol.encode` produces (tests/js/test_protocol.mjs checks fixtures
 // written by tests/js/make_fixtures.py). Operator messages carry plain lists, no ndarrays.
 
 import { decode, encode, f64 } from "./msgpack.js";

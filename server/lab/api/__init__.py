@@ -1,0 +1,27 @@
+"""The lab REST API: one router per resource, all under ``/api``, all needing the staff token.
+
+``server.lab.app`` includes :data:`LAB_ROUTERS` and keeps a ``server.lab.context.LabContext`` on
+``app.state.lab`` (with ``app.state.auth = lab.auth``) and the station on ``app.state.station``.
+"""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, FastAPI
+
+from server.lab.api import episodes, experiments, jobs, rounds, sessions
+
+LAB_ROUTERS: tuple[APIRouter, ...] = (
+    experiments.router,
+    rounds.router,
+    episodes.router,
+    jobs.router,
+    sessions.router,
+)
+
+
+def include_lab_routers(app: FastAPI) -> None:
+    for router in LAB_ROUTERS:
+        app.include_router(router)
+
+
+__all__ = ["LAB_ROUTERS", "include_lab_routers"]

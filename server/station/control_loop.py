@@ -1,0 +1,420 @@
+"""The control loop: one tick = observe, policy action, operator input, arbitrate, command, record.
+
+It owns the robot adapter: nothing else calls the adapter while the loop runs. Other threads
+talk to it only through :meth:`ControlLoop.post` (commands executed at the top of the next
+tick), the operator mailbox (:class:`~server.station.operator_session.OperatorSessions`) and the
+published snapshot. Real time: deadlines from a monotonic clock, sleep to ``spin_s`` before the
+deadline and spin the rest, lateness and overruns counted and recorded. ``LoopConfig.realtime
+= False`` runs the same :meth:`tick` back to back (simulation experiments, deterministic tests).
+
+A tick without a policy action (no chunk covers it, the worker is slow or gone) holds the robot:
+``adapter.hold()``, the arbitration state is frozen, the tick is recorded with
+``policy_available=False, holding=True``. Whatever ends the loop, a ``finally`` holds the robot.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import queue
+import threading
+import time
+from collections.abc import Callable
+from concurrent.futures import Future
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from robot_adapters.base import AdapterError, RobotAdapter
+from server.core.arbitration import ArbitrationState, TrainingTarget, arbitrate, mode_from_name
+from server.core.episode_format import EpisodeFooter, EpisodeHeader, TickRecord
+from server.core.protocol import StateSnapshot
+from server.station.chunk_broker import ChunkBroker
+from server.station.loop_snapshot import SnapshotContext, build_snapshot, raise_thread_priority
+from server.station.loop_types import EpisodeRun, EpisodeSummary, TickObserver, TickStats
+from server.station.operator_session import OperatorSessions
+from server.station.recorder import Recorder
+from server.station.settings import StationConfig
+from server.station.thread_usage import thread_usage
+
+log = logging.getLogger(__name__)
+
+
+class ControlLoopError(RuntimeError):
+    """Base of control-loop errors."""
+
+
+# A loop command runs on the loop thread; its result completes the caller's future.
+LoopCommand = Callable[["ControlLoop"], object]
+
+
+class ControlLoop:
+    """The 30 Hz loop. ``run`` on a dedicated thread, or ``tick`` by hand (non-real-time)."""
+
+    def __init__(
+        self,
+        adapter: RobotAdapter,
+        broker: ChunkBroker,
+        sessions: OperatorSessions,
+        recorder: Recorder,
+        config: StationConfig,
+        publish: Callable[[StateSnapshot], None],
+        observer: TickObserver | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.adapter = adapter
+        self.broker = broker
+        self.sessions = sessions
+        self.recorder = recorder
+        self.config = config
+        self._publish = publish
+        self.observer = observer
+        self._clock = clock
+        self._commands: queue.SimpleQueue[tuple[LoopCommand, Future[object]]] = queue.SimpleQueue()
+        self.mode = mode_from_name(config.mode)
+        groups = config.arbitration.groups
+        self._state = ArbitrationState.initial(groups)
+        self.episode: EpisodeRun | None = None
+        self.estopped = False
+        self.fault = ""
+        self.global_tick = 0
+        self.n_overruns = 0
+        self._reanchor = True
+        self._last_start_s: float | None = None
+        self._last_seq_applied = -1
+        self._last_gripper = -1.0
+        self._observation: dict[str, Any] = {}
+        self._primed_observation = False
+        self._replies_seen = 0
+        self._step_m: float | None = None  # metres per tick at 1.0, known once connected
+
+    # ---------------------------------------------------------------- commands
+
+    def post(self, command: LoopCommand) -> Future[object]:
+        """Queue ``command`` for the loop thread; the future holds its result or exception."""
+        future: Future[object] = Future()
+        self._commands.put((command, future))
+        return future
+
+    def run_commands(self) -> None:
+        while True:
+            try:
+                command, future = self._commands.get_nowait()
+            except queue.Empty:
+                return
+            if not future.set_running_or_notify_cancel():
+                continue
+            try:
+                future.set_result(command(self))
+            except Exception as exc:  # the caller gets it; the loop goes on
+                future.set_exception(exc)
+
+    # ---------------------------------------------------------------- episodes (loop thread)
+
+    def begin_episode(self, header: EpisodeHeader, seed: int | None) -> Path:
+        if self.episode is not None:
+            raise ControlLoopError(f"episode {self.episode.header.episode_id!r} is running; stop it first")
+        if self.estopped:
+            raise ControlLoopError("emergency stop is active; clear it before starting an episode")
+        observation = self.adapter.reset(seed)
+        self.fault = ""  # the reset recovered the robot
+        self._observation = observation
+        self.broker.reset()
+        primed = self.broker.prime(self.global_tick, observation)
+        path = self.recorder.open(header)
+        self.episode = EpisodeRun(header, path)
+        if not primed:
+            self.episode.hold_reasons.add("no first chunk")
+        self._state = ArbitrationState.initial(self.config.arbitration.groups)
+        self._last_seq_applied = -1
+        self._reanchor = True  # reset and priming took time: restart the schedule
+        self._primed_observation = True
+        return path
+
+    def end_episode(self, reason: str, kind: str = "stopped") -> EpisodeSummary:
+        run = self.episode
+        if run is None:
+            raise ControlLoopError("no episode is running")
+        self.episode = None
+        success: bool | None = None
+        highest: int | None = None
+        try:
+            progress = self.adapter.progress()
+            success, highest = progress.success, progress.highest_subtask
+        except AdapterError as exc:
+            log.warning("progress() failed at episode end: %s", exc)
+        metadata: dict[str, Any] = {
+            "policy_unavailable_ticks": run.n_unavailable,
+            "overruns": run.n_overruns,
+        }
+        if run.hold_reasons:
+            metadata["hold_reasons"] = sorted(run.hold_reasons)
+        footer = EpisodeFooter(run.n_ticks, time.time(), reason, success, highest, metadata)
+        self.recorder.finish(footer, kind)
+        self._safe_hold()
+        return EpisodeSummary(
+            run.header.episode_id,
+            run.path,
+            run.n_ticks,
+            interrupted=kind == "interrupted",
+            reason=reason,
+            policy_unavailable_ticks=run.n_unavailable,
+            overruns=run.n_overruns,
+            success=success,
+            highest_subtask=highest,
+        )
+
+    def set_mode(self, name: str) -> None:
+        if self.episode is not None:
+            raise ControlLoopError("cannot switch the arbitration mode during an episode; stop it first")
+        self.mode = mode_from_name(name)
+        self._state = ArbitrationState.initial(self.config.arbitration.groups)
+
+    def set_training_target(self, target: TrainingTarget) -> None:
+        """Record the blended (default) or the human's action as the training target."""
+        if self.episode is not None:
+            raise ControlLoopError("cannot switch the training target during an episode; stop it first")
+        arbitration = replace(self.config.arbitration, training_target=target)
+        self.config = replace(self.config, arbitration=arbitration)
+
+    def emergency_stop(self) -> None:
+        self.estopped = True
+        try:
+            self.adapter.emergency_stop()
+        finally:
+            if self.episode is not None:
+                self.end_episode("emergency_stop")
+
+    def clear_emergency_stop(self) -> None:
+        self.estopped = False
+        self.fault = ""
+
+    # ---------------------------------------------------------------- running
+
+    def run(self, stop: threading.Event) -> None:
+        """Tick until ``stop`` is set; the robot is held however this returns."""
+        period_s = self.config.loop.period_s
+        spin_s = self.config.loop.spin_s
+        if self.config.loop.realtime_priority is not None:
+            raise_thread_priority(self.config.loop.realtime_priority)
+        deadline_s = self._clock()
+        try:
+            while not stop.is_set():
+                if self._reanchor:
+                    deadline_s = self._clock()
+                    self._reanchor = False
+                if self.config.loop.realtime:
+                    remaining_s = deadline_s - self._clock()
+                    if remaining_s > spin_s:
+                        time.sleep(remaining_s - spin_s)
+                    while self._clock() < deadline_s:
+                        pass
+                now_s = self._clock()
+                lateness_s = now_s - deadline_s if self.config.loop.realtime else 0.0
+                missed = 0
+                if lateness_s > self.config.loop.resync_s:
+                    missed = math.floor(lateness_s / period_s)
+                    deadline_s += missed * period_s
+                    lateness_s = now_s - deadline_s
+                self.tick(now_s, lateness_s, missed)
+                deadline_s += period_s
+        finally:
+            self._safe_hold()
+            if self.episode is not None:
+                self.end_episode("interrupted", kind="interrupted")
+
+    def tick(self, now_s: float | None = None, lateness_s: float = 0.0, missed: int = 0) -> TickRecord | None:
+        """One tick. Returns the recorded tick, or ``None`` outside an episode."""
+        start_s = self._clock() if now_s is None else now_s
+        usage_at_start = thread_usage()
+        self.run_commands()
+        overrun = lateness_s > self.config.loop.overrun_s or missed > 0
+        self.n_overruns += missed + (1 if overrun and missed == 0 else 0)
+        record: TickRecord | None = None
+        input_latency: float | None = None
+        policy_ok = False
+        try:
+            if self.episode is None or self.estopped or self.fault:
+                self._idle_tick(start_s)
+            else:
+                record, input_latency = self._episode_tick(start_s, lateness_s, overrun)
+                policy_ok = record.policy_available
+        except Exception as exc:  # fail closed: hold, end the episode, stay up and report
+            kind = "adapter fault" if isinstance(exc, AdapterError) else "internal error"
+            self.fault = f"{kind}: {type(exc).__name__}: {exc}"
+            log.exception("control loop: %s", self.fault)
+            self._safe_hold()
+            if self.episode is not None:
+                self.end_episode("adapter_fault" if isinstance(exc, AdapterError) else "internal_error")
+            self._publish_snapshot(start_s, None, None, hold_reason=self.fault)
+        self.global_tick += 1
+        if self.observer is not None:
+            interval = start_s - self._last_start_s if self._last_start_s is not None else 0.0
+            reply_latency: float | None = None
+            if self.broker.n_replies != self._replies_seen:
+                self._replies_seen = self.broker.n_replies
+                reply_latency = self.broker.last_reply_latency_s
+            self.observer.on_tick(
+                TickStats(
+                    lateness_s,
+                    interval,
+                    self._clock() - start_s,
+                    overrun,
+                    missed,
+                    record is not None,
+                    policy_ok,
+                    reply_latency,
+                    input_latency,
+                    thread_usage() - usage_at_start,
+                )
+            )
+        self._last_start_s = start_s
+        return record
+
+    def _idle_tick(self, now_s: float) -> None:
+        if not self.fault:  # a faulted robot is not polled; reset() in the next episode recovers
+            self._observation = self.adapter.observe()
+        self._safe_hold()
+        if self.estopped:
+            reason = "emergency stop"
+        elif self.fault:
+            reason = self.fault
+        else:
+            reason = "no episode running"
+        self._publish_snapshot(now_s, None, None, hold_reason=reason)
+
+    def _episode_tick(
+        self, now_s: float, lateness_s: float, overrun: bool
+    ) -> tuple[TickRecord, float | None]:
+        run = self.episode
+        assert run is not None
+        if self._primed_observation:
+            observation = self._observation  # the reset observation the first chunk answered
+            self._primed_observation = False
+            step = self.broker.step(self.global_tick, observation, already_pushed=True)
+        else:
+            observation = self.adapter.observe()
+            step = self.broker.step(self.global_tick, observation)
+        self._observation = observation
+        view = self.sessions.latest_input(now_s)
+        human = np.zeros(self.config.arbitration.groups.action_dim)
+        gripper_active = False
+        if view.value is not None:
+            human[:6] = view.value.twist
+            human[6] = view.value.gripper
+            gripper_active = view.value.gripper_active
+        input_latency: float | None = None
+        if step.action is None:
+            self._safe_hold()
+            run.n_unavailable += 1
+            run.hold_reasons.add(":".join(step.hold_reason.split(":")[:2])[:80])
+            executed = np.zeros_like(human)
+            executed[6] = self._last_gripper
+            result = None
+            blended = target = executed
+        else:
+            result = arbitrate(
+                human if view.value is not None else None,
+                step.action,
+                step.confidence,
+                self._state,
+                self.mode,
+                self.config.arbitration,
+                human_gripper_active=gripper_active,
+            )
+            sent = self.adapter.command(result.blended)
+            if view.value is not None and view.value.seq != self._last_seq_applied:
+                self._last_seq_applied = view.value.seq
+                received = now_s - view.age_s
+                input_latency = self._clock() - received
+            self._state = result.state
+            executed = np.asarray(sent.action, dtype=np.float64)
+            self._last_gripper = float(executed[6])
+            blended, target = result.blended, result.training_target
+        if overrun:
+            run.n_overruns += 1
+        n_groups = self.config.arbitration.groups.count
+        record = TickRecord(
+            tick=run.n_ticks,
+            t_monotonic_s=now_s,
+            t_wall_s=time.time(),
+            observation={k: np.array(v, copy=True) for k, v in observation.items()},
+            human_action=human,
+            human_present=view.value is not None,
+            policy_action=step.action.copy() if step.action is not None else np.zeros_like(human),
+            policy_available=step.action is not None,
+            blended_action=np.asarray(blended, dtype=np.float64),
+            executed_action=executed,
+            training_target=np.asarray(target, dtype=np.float64),
+            similarity=result.similarity if result is not None else np.ones(n_groups),
+            magnitude=result.magnitude if result is not None else np.zeros(n_groups),
+            alpha_target=result.alpha_target if result is not None else self._state.alpha.copy(),
+            alpha=result.alpha if result is not None else self._state.alpha.copy(),
+            intervening=result.intervening if result is not None else np.zeros(n_groups, dtype=bool),
+            confidence=step.confidence,
+            holding=step.action is None,
+            overrun=overrun,
+            lateness_s=max(0.0, lateness_s),
+        )
+        self.recorder.append(record)
+        run.n_ticks += 1
+        hold_reason = step.hold_reason
+        if view.deadman_tripped and not hold_reason:
+            hold_reason = (
+                f"deadman: no operator input for {view.age_s * 1000:.0f} ms; control returned to the policy"
+            )
+        self._publish_snapshot(now_s, record, step.planned, hold_reason, view.deadman_tripped, step.latency_s)
+        limit = self.config.max_episode_ticks
+        if limit is not None and run.n_ticks >= limit:
+            self.end_episode("timeout")
+        return record, input_latency
+
+    def _safe_hold(self) -> None:
+        try:
+            self.adapter.hold()
+        except Exception as exc:  # nothing more we can do from here; report it
+            log.error("adapter.hold() failed: %s", exc)
+
+    def _publish_snapshot(
+        self,
+        now_s: float,
+        record: TickRecord | None,
+        planned: npt.NDArray[np.float64] | None,
+        hold_reason: str,
+        deadman: bool = False,
+        policy_latency_s: float = 0.0,
+    ) -> None:
+        if self.global_tick % self.config.loop.snapshot_every_ticks:
+            return
+        spec = self.adapter.spec
+        if self._step_m is None:
+            self._step_m = spec.scaling.max_linear_m_s / spec.scaling.control_rate_hz
+        run = self.episode
+        self._publish(
+            build_snapshot(
+                SnapshotContext(
+                    tick=self.global_tick,
+                    now_s=now_s,
+                    mode=self.mode.name,
+                    episode_state="running" if run is not None else ("estopped" if self.estopped else "idle"),
+                    groups=self.config.arbitration.groups,
+                    ee_position=self._observation.get(spec.ee_position_key),
+                    planned=planned,
+                    planned_points=self.config.planned_path_points,
+                    step_m=self._step_m,
+                    alpha=self._state.alpha,
+                    controller=self.sessions.controller_label(),
+                    last_input_seq=self._last_seq_applied,
+                    overruns=self.n_overruns,
+                    episode_id=run.header.episode_id if run is not None else "",
+                    episode_tick=run.n_ticks if run is not None else 0,
+                ),
+                record,
+                hold_reason,
+                deadman,
+                policy_latency_s,
+            )
+        )

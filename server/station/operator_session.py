@@ -1,0 +1,187 @@
+"""Operator sessions: the control lease, input rate limiting, the latest-input mailbox, the deadman.
+
+The websocket handlers call :class:`OperatorSessions` (thread-safe); the control loop only reads
+the mailbox through :meth:`OperatorSessions.latest_input`. No FastAPI here.
+
+Deadman (documented choice): when the controlling operator's newest input is older than
+``OperatorConfig.deadman_s``, the loop gets *no input* for that tick, exactly as if the operator
+let go of the device. The arbitration then sees zero human input: in the blending modes alpha
+returns to the policy through the EMA (in HG-DAgger at once), so the robot keeps executing the
+policy rather than a stale human command; in pure teleoperation zero input means zero velocity
+(the robot holds). The snapshot's ``deadman_tripped`` and ``hold_reason`` tell the page.
+"""
+
+from __future__ import annotations
+
+import enum
+import threading
+from dataclasses import dataclass
+
+from server.core.protocol import OperatorInput
+from server.station.settings import OperatorConfig
+
+
+class OperatorSessionError(RuntimeError):
+    """Base of operator-session errors."""
+
+
+@dataclass(frozen=True)
+class TimedInput:
+    """An operator input and the server's monotonic receive time (s)."""
+
+    client_id: str
+    value: OperatorInput
+    received_s: float
+
+
+class InputOutcome(enum.Enum):
+    ACCEPTED = "accepted"
+    NOT_CONTROLLER = "not_controller"  # watchers may not steer
+    RATE_LIMITED = "rate_limited"
+    STALE_SEQ = "stale_seq"  # an older seq than the last accepted: ignored
+
+
+class TokenBucket:
+    """A token bucket: ``rate_hz`` sustained, ``burst`` at once. Time is passed in (s)."""
+
+    def __init__(self, rate_hz: float, burst: int) -> None:
+        self.rate_hz = rate_hz
+        self.burst = float(burst)
+        self._tokens = float(burst)
+        self._last_s: float | None = None
+
+    def allow(self, now_s: float) -> bool:
+        if self._last_s is not None:
+            self._tokens = min(self.burst, self._tokens + (now_s - self._last_s) * self.rate_hz)
+        self._last_s = now_s
+        if self._tokens >= 1.0:
+            self._tokens -= 1.0
+            return True
+        return False
+
+
+def is_stale(received_s: float, now_s: float, deadman_s: float) -> bool:
+    """The deadman rule: an input older than ``deadman_s`` counts as no input."""
+    return now_s - received_s > deadman_s
+
+
+@dataclass(frozen=True)
+class ClientInfo:
+    client_id: str
+    label: str
+    role: str  # "operator" | "staff"
+
+
+@dataclass(frozen=True)
+class InputView:
+    """What the loop reads each tick."""
+
+    value: OperatorInput | None  # None: no controller, no input yet, or deadman tripped
+    deadman_tripped: bool
+    age_s: float  # age of the newest input (inf when there is none)
+    controller: str  # label of the lease holder ("" for nobody)
+
+
+class OperatorSessions:
+    """Connected clients, the single control lease, and the latest-input mailbox."""
+
+    def __init__(self, config: OperatorConfig) -> None:
+        self.config = config
+        self._lock = threading.Lock()
+        self._clients: dict[str, ClientInfo] = {}
+        self._buckets: dict[str, TokenBucket] = {}
+        self._controller: str | None = None
+        self._latest: TimedInput | None = None
+
+    # ---------------------------------------------------------------- clients and lease
+
+    def connect(self, info: ClientInfo) -> None:
+        with self._lock:
+            if info.client_id in self._clients:
+                raise OperatorSessionError(f"client id {info.client_id!r} is already connected")
+            self._clients[info.client_id] = info
+            self._buckets[info.client_id] = TokenBucket(
+                self.config.max_input_rate_hz, self.config.input_burst
+            )
+
+    def disconnect(self, client_id: str) -> None:
+        """Forget a client; a controller's lease ends and its input is dropped at once."""
+        with self._lock:
+            self._clients.pop(client_id, None)
+            self._buckets.pop(client_id, None)
+            if self._controller == client_id:
+                self._controller = None
+                self._latest = None
+
+    @property
+    def n_clients(self) -> int:
+        with self._lock:
+            return len(self._clients)
+
+    def claim(self, client_id: str) -> bool:
+        """Take the lease if nobody holds it (or the caller already does)."""
+        with self._lock:
+            if client_id not in self._clients:
+                raise OperatorSessionError(f"unknown client {client_id!r}")
+            if self._controller in (None, client_id):
+                self._controller = client_id
+                return True
+            return False
+
+    def release(self, client_id: str) -> bool:
+        with self._lock:
+            if self._controller != client_id:
+                return False
+            self._controller = None
+            self._latest = None
+            return True
+
+    def revoke(self) -> None:
+        """Take the lease away from whoever holds it (staff action, emergency stop)."""
+        with self._lock:
+            self._controller = None
+            self._latest = None
+
+    def controller_id(self) -> str | None:
+        with self._lock:
+            return self._controller
+
+    def controller_label(self) -> str:
+        with self._lock:
+            return self._label_locked()
+
+    def _label_locked(self) -> str:
+        if self._controller is None:
+            return ""
+        info = self._clients.get(self._controller)
+        return info.label if info is not None else ""
+
+    # ---------------------------------------------------------------- input mailbox
+
+    def submit(self, client_id: str, value: OperatorInput, now_s: float) -> InputOutcome:
+        """Post an input (latest wins). ``now_s`` is the monotonic receive time."""
+        with self._lock:
+            bucket = self._buckets.get(client_id)
+            if bucket is None:
+                raise OperatorSessionError(f"unknown client {client_id!r}")
+            if not bucket.allow(now_s):
+                return InputOutcome.RATE_LIMITED
+            if self._controller != client_id:
+                return InputOutcome.NOT_CONTROLLER
+            latest = self._latest
+            if latest is not None and latest.client_id == client_id and value.seq < latest.value.seq:
+                return InputOutcome.STALE_SEQ
+            self._latest = TimedInput(client_id, value, now_s)
+            return InputOutcome.ACCEPTED
+
+    def latest_input(self, now_s: float) -> InputView:
+        """The controller's newest input, or ``None`` if there is none or it is stale."""
+        with self._lock:
+            latest = self._latest
+            label = self._label_locked()
+        if latest is None:
+            return InputView(None, False, float("inf"), label)
+        age_s = now_s - latest.received_s
+        if is_stale(latest.received_s, now_s, self.config.deadman_s):
+            return InputView(None, True, age_s, label)
+        return InputView(latest.value, False, age_s, label)
