@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -29,8 +28,9 @@ from server.lab.db import (
     default_database_url,
     fetch,
 )
+from tests.postgres_server import postgres_url
 
-PG_URL_ENV = "BLENDAGGER_TEST_POSTGRES_URL"
+__all__ = ["postgres_url"]  # the fixture, imported for pytest
 
 
 def _round_trip(db: Database) -> None:
@@ -145,18 +145,9 @@ def test_naive_datetimes_and_memory_databases_are_refused(tmp_path: Path) -> Non
         )
 
 
-def test_postgresql_round_trip() -> None:
-    """Runs when $BLENDAGGER_TEST_POSTGRES_URL names a reachable, empty, disposable database,
-    e.g. postgresql+psycopg://postgres@localhost/blendagger_test (needs psycopg installed)."""
-    url = os.environ.get(PG_URL_ENV)
-    if not url:
-        pytest.skip(f"set {PG_URL_ENV} to run against PostgreSQL")
-    db = Database(url)
-    try:
-        with db.engine.connect():
-            pass
-    except Exception as exc:
-        pytest.skip(f"no PostgreSQL server reachable at {url}: {exc}")
+def test_postgresql_round_trip(postgres_url: str) -> None:
+    """Against a real PostgreSQL server (tests/postgres_server.py starts one)."""
+    db = Database(postgres_url)
     from server.lab.db import Base
 
     Base.metadata.drop_all(db.engine)
@@ -167,11 +158,9 @@ def test_postgresql_round_trip() -> None:
         db.dispose()
 
 
-def test_rest_flow_on_postgresql(tmp_path: Path) -> None:
+def test_rest_flow_on_postgresql(tmp_path: Path, postgres_url: str) -> None:
     """The experiments/rounds/episodes flow of the REST API with the index in PostgreSQL."""
-    url = os.environ.get(PG_URL_ENV)
-    if not url:
-        pytest.skip(f"set {PG_URL_ENV} to run against PostgreSQL")
+    url = postgres_url
     from fastapi.testclient import TestClient
 
     from server.lab.context import LabConfig, LabContext
@@ -182,8 +171,6 @@ def test_rest_flow_on_postgresql(tmp_path: Path) -> None:
     probe = Database(url)
     try:
         Base.metadata.drop_all(probe.engine)
-    except Exception as exc:
-        pytest.skip(f"no PostgreSQL server reachable at {url}: {exc}")
     finally:
         probe.dispose()
     lab = LabContext.open(LabConfig(var_dir=tmp_path / "var", db_url=url, staff_token=STAFF_TOKEN))
