@@ -13,6 +13,7 @@ websocket client in ``policy_worker.client`` (``RemotePolicy``). Entry points:
 from policy_worker.config import PRESETS, KnnConfig, ModelConfig, Preset, TrainConfig, preset
 from policy_worker.errors import (
     CheckpointError,
+    CheckpointPathError,
     ConfigError,
     DatasetError,
     ObservationError,
@@ -26,6 +27,7 @@ from policy_worker.errors import (
 __all__ = [
     "PRESETS",
     "CheckpointError",
+    "CheckpointPathError",
     "ConfigError",
     "DatasetError",
     "KnnConfig",

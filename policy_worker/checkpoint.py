@@ -7,6 +7,7 @@ Layout::
     <dir>/normalization.npz    per-dimension low-dim and action normalisation
     <dir>/knn/                 embeddings.npy, calibration.json, hnsw.bin (approximate index only)
     <dir>/train_state.pt       optimiser / scheduler / step, for resuming (training only)
+    <dir>/losses.csv           one row per gradient step (server.core.loss_log; training only)
 
 Each file is written to a temporary name and renamed into place, ``config.json`` last, so a
 reader that sees a ``config.json`` sees the files it describes.
@@ -17,6 +18,7 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -25,10 +27,11 @@ import torch
 
 from policy_worker.config import ModelConfig, model_config_from_json, model_config_to_json, read_json
 from policy_worker.dataset import ObservationLayout
-from policy_worker.errors import CheckpointError
+from policy_worker.errors import CheckpointError, CheckpointPathError, ConfigError
 from policy_worker.knn import KnnUncertainty
 from policy_worker.model import DiffusionPolicyModel
 from policy_worker.normalization import Normalization
+from server.core.checkpoint_paths import CheckpointPathRefused, confine_to_roots
 
 CHECKPOINT_FORMAT = 1
 
@@ -95,6 +98,20 @@ def read_checkpoint_config(directory: Path) -> dict[str, Any]:
             f"checkpoint format {data.get('format')}; this worker reads {CHECKPOINT_FORMAT}"
         )
     return data
+
+
+def resolve_checkpoint_path(path: str | Path, roots: Sequence[Path]) -> Path:
+    """``path`` resolved (symlinks, ``..``) if it lies under one of ``roots``, else ``CheckpointPathError``.
+
+    A relative path is taken relative to ``roots[0]``, never the process's working directory
+    (the rule is ``server.core.checkpoint_paths``, shared with the lab API).
+    """
+    if not roots:
+        raise ConfigError("no checkpoint roots configured: the worker can load nothing")
+    try:
+        return confine_to_roots(path, roots)
+    except CheckpointPathRefused as exc:
+        raise CheckpointPathError(f"{exc} (worker checkpoint_roots)") from exc
 
 
 def load_checkpoint(directory: Path, device: str = "cpu") -> LoadedCheckpoint:

@@ -1,10 +1,12 @@
 """A thin, torch-free websocket client of the policy worker implementing ``server.core.policy.Policy``.
 
 Synchronous (``websockets.sync``), so the server's chunk-broker thread can call it directly; one
-lock serialises requests. Each request waits at most ``timeout_s`` for the reply with its
-``request_id`` (late replies to abandoned requests are skipped). A dropped connection is reopened
-once per request (``reconnect``). Failures raise typed errors: ``PolicyConnectionError``,
-``PolicyTimeout``, ``RemotePolicyError`` (carrying the worker's ``ErrorCode`` value).
+lock serialises requests. The API key, when given, goes in the opening handshake as
+``Authorization: Api-Key <key>`` (``server.core.worker_auth``). Each request waits at most
+``timeout_s`` for the reply with its ``request_id`` (late replies to abandoned requests are
+skipped). A dropped connection is reopened once per request (``reconnect``). Failures raise
+typed errors: ``PolicyConnectionError``, ``PolicyTimeout``, ``RemotePolicyError`` (carrying the
+worker's ``ErrorCode`` value).
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from websockets.sync.client import ClientConnection, connect
 from policy_worker.errors import PolicyConnectionError, PolicyTimeout, RemotePolicyError
 from server.core import protocol as p
 from server.core.policy import ActionChunk, Observation, Policy, PolicySpec
+from server.core.worker_auth import auth_headers
 
 
 class RemotePolicy(Policy):
@@ -60,7 +63,7 @@ class RemotePolicy(Policy):
     def _connect_locked(self) -> p.ServerMetadata:
         if self._conn is not None and self._metadata is not None:
             return self._metadata
-        headers = {"X-API-Key": self.api_key} if self.api_key else None
+        headers = auth_headers(self.api_key) or None
         try:
             conn = connect(
                 self.url,

@@ -94,12 +94,25 @@ def resolve_layout(shapes: dict[str, tuple[int, ...]], model: ModelConfig) -> Ob
             raise ConfigError(f"image key {key!r} has shape {shapes[key]}, expected (H, W, 3)")
     if not low and not images:
         raise ConfigError("no observation keys selected")
+    _check_crop(model.crop_hw, {k: shapes[k] for k in images})
     return ObservationLayout(
         low,
         tuple(shapes[k][0] for k in low),
         images,
         tuple((shapes[k][0], shapes[k][1], shapes[k][2]) for k in images),
     )
+
+
+def _check_crop(crop_hw: tuple[int, int] | None, images: dict[str, tuple[int, ...]]) -> None:
+    """A crop larger than an image would silently be no crop at all: refuse it."""
+    if crop_hw is None:
+        return
+    for key, shape in images.items():
+        if shape[0] < crop_hw[0] or shape[1] < crop_hw[1]:
+            raise ConfigError(
+                f"crop {crop_hw[0]}x{crop_hw[1]} is larger than {key!r} ({shape[0]}x{shape[1]}); record "
+                "larger images (the paper presets crop 128x128 ones) or set --model.crop-hw"
+            )
 
 
 def load_episodes(data_dirs: Iterable[Path]) -> list[Episode]:

@@ -19,6 +19,10 @@ class CheckpointError(PolicyWorkerError):
     """A checkpoint directory is missing files or was written by an incompatible version."""
 
 
+class CheckpointPathError(CheckpointError):
+    """A checkpoint path lies outside the worker's checkpoint roots (after resolving symlinks and ``..``)."""
+
+
 class ObservationError(PolicyWorkerError, ValueError):
     """An observation has a missing key or a wrong shape for the loaded policy."""
 

@@ -15,6 +15,7 @@ import numpy.typing as npt
 import torch
 
 from policy_worker.checkpoint import LoadedCheckpoint, load_checkpoint
+from policy_worker.device import torch_device
 from policy_worker.errors import ObservationError
 from server.core.policy import ActionChunk, Observation, Policy, PolicySpec
 
@@ -79,7 +80,8 @@ class LocalDiffusionPolicy(Policy):
 
     @classmethod
     def from_checkpoint(cls, path: Path, device: str = "cpu", seed: int = 0) -> LocalDiffusionPolicy:
-        return cls(load_checkpoint(Path(path), device), seed)
+        """Load ``path`` onto ``device`` (``cpu``, ``cuda``, ``cuda:N``; ``ConfigError`` if absent)."""
+        return cls(load_checkpoint(Path(path), str(torch_device(device))), seed)
 
     @property
     def spec(self) -> PolicySpec:
@@ -93,9 +95,10 @@ class LocalDiffusionPolicy(Policy):
             low = np.concatenate([np.asarray(stacked[k], np.float32) for k in layout.low_dim_keys], axis=-1)
             out["low_dim"] = torch.from_numpy(low).to(self._device)
         for key in layout.image_keys:
-            out[f"image/{key}"] = torch.from_numpy(np.ascontiguousarray(stacked[key], np.uint8)).to(
-                self._device
-            )
+            images = np.require(
+                stacked[key], np.uint8, ["C_CONTIGUOUS", "WRITEABLE"]
+            )  # copies only if needed
+            out[f"image/{key}"] = torch.from_numpy(images).to(self._device)
         return out
 
     def check(self, observation: Mapping[str, Array], lead: tuple[int, ...]) -> None:

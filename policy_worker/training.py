@@ -4,8 +4,13 @@
 ``fine_tune(base, data_dirs, output_dir, ...)`` starts from a base checkpoint with the visual
 encoder frozen, AdamW at 1e-4 with a constant-with-warmup schedule, on the aggregated episodes of
 every round with IWR sampling. Under ``torchrun`` (``WORLD_SIZE`` > 1) the model is wrapped in
-DistributedDataParallel (gloo on CPU, NCCL on CUDA), the global batch is split across ranks and
-rank 0 writes the checkpoint.
+DistributedDataParallel (gloo on CPU, NCCL on CUDA; ``--device cuda`` puts each rank on its
+``LOCAL_RANK`` GPU), the global batch is split across ranks and rank 0 writes the checkpoint.
+
+Progress: after every step rank 0 appends a row to ``<output_dir>/losses.csv``
+(``server.core.loss_log``; a resumed run keeps the rows up to its resume step and appends, a
+fine-tune writes its own file in its own folder) and calls ``on_progress`` with a
+``policy_worker.progress.TrainingProgress``. Nothing here draws to the console.
 
 Determinism: model init uses ``seed``; step s on rank r draws its batch, noise, diffusion steps
 and crops from generators seeded with (seed, r, s), so a resumed run continues exactly.
@@ -31,12 +36,15 @@ from torch import distributed as dist
 from torch.nn.parallel import DistributedDataParallel
 
 from policy_worker.checkpoint import load_checkpoint, save_checkpoint
-from policy_worker.config import TrainConfig, preset
+from policy_worker.config import TrainConfig, base_training_values, fine_tune_values
 from policy_worker.dataset import BatchSampler, EpisodeDataset
+from policy_worker.device import torch_device
 from policy_worker.errors import DatasetError
 from policy_worker.knn import KnnUncertainty
 from policy_worker.model import DiffusionPolicyModel, Ema
 from policy_worker.normalization import Normalization, RangeNormalizer
+from policy_worker.progress import ProgressCallback, TrainingProgress
+from server.core.loss_log import LOSS_LOG_NAME, LossLogWriter, LossRow
 
 log = logging.getLogger(__name__)
 TRAIN_STATE = "train_state.pt"
@@ -100,14 +108,46 @@ class TrainResult:
     world_size: int
 
 
-def train_policy(config: TrainConfig) -> Path:
-    """Train (or fine-tune, when ``config.base_checkpoint`` is set); return the checkpoint dir."""
-    return run_training(config).checkpoint
+class _StepLog:
+    """Rank 0's output after each step: a ``losses.csv`` row, then the caller's callback."""
+
+    def __init__(
+        self,
+        writer: LossLogWriter,
+        on_progress: ProgressCallback | None,
+        start: int,
+        total: int,
+        samples_per_step: int,
+    ) -> None:
+        self._writer = writer
+        self._on_progress = on_progress
+        self._start, self._total, self._samples_per_step = start, total, samples_per_step
+        self._t0 = time.perf_counter()
+
+    def __call__(self, step: int, loss: float, lr: float) -> None:
+        elapsed_s = time.perf_counter() - self._t0
+        rate = (step - self._start) * self._samples_per_step / max(elapsed_s, 1e-9)
+        self._writer.append(LossRow(step, loss, lr, rate, elapsed_s))
+        if self._on_progress is not None:
+            self._on_progress(TrainingProgress(step, self._total, loss, lr, rate, elapsed_s))
 
 
-def run_training(config: TrainConfig) -> TrainResult:  # noqa: PLR0912
+def train_policy(config: TrainConfig, on_progress: ProgressCallback | None = None) -> Path:
+    """Train (or fine-tune, when ``config.base_checkpoint`` is set); return the checkpoint dir.
+
+    ``on_progress`` is called after every gradient step (on rank 0 only under DDP).
+    """
+    return run_training(config, on_progress).checkpoint
+
+
+def run_training(config: TrainConfig, on_progress: ProgressCallback | None = None) -> TrainResult:  # noqa: PLR0912
     """``train_policy`` returning this rank's EMA model and losses too."""
+    torch_device(config.device)  # a missing CUDA device stops here, before any data is read
     rank, world, owns_group = _setup_distributed(config.device)
+    if world > 1 and config.device == "cuda":  # torchrun: one GPU per rank, not all on cuda:0
+        local_rank = int(os.environ.get("LOCAL_RANK", rank))
+        torch.cuda.set_device(local_rank)
+        config = dataclasses.replace(config, device=f"cuda:{local_rank}")
     if config.torch_threads is not None:
         torch.set_num_threads(config.torch_threads)
     torch.manual_seed(config.seed)
@@ -154,32 +194,32 @@ def run_training(config: TrainConfig) -> TrainResult:  # noqa: PLR0912
     wrapped: torch.nn.Module = model
     if world > 1:
         wrapped = DistributedDataParallel(model)
-    progress = None
-    if config.progress and rank == 0:
-        from tqdm import tqdm
-
-        progress = tqdm(total=total, initial=start, desc="train", unit="step", mininterval=1.0)
+    writer = None
+    if rank == 0:
+        writer = LossLogWriter(output / LOSS_LOG_NAME, resume_after_step=start if start else None)
     losses: list[float] = []
     t0 = time.perf_counter()
-    for step in range(start, total):
-        batch = _to_tensors(dataset.batch(sampler.indices(step)), config.device)
-        generator = torch.Generator(device=config.device).manual_seed(_seed(config.seed, rank, step, 1))
-        model.train()
-        loss = wrapped(batch, generator)
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        optimizer.step()
-        scheduler.step()
-        ema.update(model, step)
-        losses.append(loss.item())
-        if progress is not None:
-            rate = (step + 1 - start) * per_rank * world / max(time.perf_counter() - t0, 1e-9)
-            progress.set_postfix(loss=f"{losses[-1]:.4f}", samples_s=f"{rate:.0f}", refresh=False)
-            progress.update()
-        if rank == 0 and (step + 1) % config.save_every_steps == 0 and step + 1 < total:
-            _save_state(state_path, model, ema, optimizer, scheduler, step + 1)
-    if progress is not None:
-        progress.close()
+    try:
+        step_log = None if writer is None else _StepLog(writer, on_progress, start, total, per_rank * world)
+        for step in range(start, total):
+            batch = _to_tensors(dataset.batch(sampler.indices(step)), config.device)
+            generator = torch.Generator(device=config.device).manual_seed(_seed(config.seed, rank, step, 1))
+            model.train()
+            loss = wrapped(batch, generator)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            lr = float(optimizer.param_groups[0]["lr"])  # the rate this step uses
+            optimizer.step()
+            scheduler.step()
+            ema.update(model, step)
+            losses.append(loss.item())
+            if step_log is not None:
+                step_log(step + 1, losses[-1], lr)
+            if rank == 0 and (step + 1) % config.save_every_steps == 0 and step + 1 < total:
+                _save_state(state_path, model, ema, optimizer, scheduler, step + 1)
+    finally:
+        if writer is not None:
+            writer.close()
     elapsed = time.perf_counter() - t0
     if rank == 0:
         _save_state(state_path, model, ema, optimizer, scheduler, total)
@@ -247,54 +287,43 @@ def fine_tune(
     epochs: int | None = None,
     dr_setting: str = "sim",
     seed: int = 0,
+    on_progress: ProgressCallback | None = None,
     **overrides: Any,
 ) -> Path:
     """IWR fine-tuning from ``base_checkpoint`` on every round's episodes (paper's recipe).
 
     Without ``num_steps``/``epochs`` the preset's fine-tune epochs are used (150 sim / 500 real).
+    ``on_progress`` is called after every gradient step (see :func:`train_policy`).
     """
     from policy_worker.checkpoint import read_checkpoint_config
 
     base_info = read_checkpoint_config(base_checkpoint).get("info", {})
     name = str(base_info.get("preset", "cpu-small"))
-    chosen = preset(name)
-    if num_steps is None and epochs is None:
-        epochs = chosen.finetune_epochs
+    values = fine_tune_values(name, base_checkpoint)  # the recipe, written once (policy_worker.config)
+    if num_steps is not None:
+        values["epochs"] = None  # an explicit step count wins over the recipe's epochs
+    elif epochs is not None:
+        values["epochs"] = epochs
+    values.update(overrides)
     config = TrainConfig(
         data_dirs=tuple(Path(d) for d in data_dirs),
         output_dir=Path(output_dir),
-        preset=name,
-        batch_size=overrides.pop("batch_size", chosen.finetune_batch_size),
         num_steps=num_steps or 1,
-        epochs=epochs if num_steps is None else None,
-        optimizer="adamw",
-        lr=overrides.pop("lr", chosen.finetune_lr),
-        lr_schedule="constant_with_warmup",
-        warmup_steps=overrides.pop("warmup_steps", 100),
         seed=seed,
-        iwr=overrides.pop("iwr", True),
         dr_setting=dr_setting,
-        base_checkpoint=Path(base_checkpoint),
-        freeze_visual_encoder=True,
-        **overrides,
+        **values,
     )
-    return train_policy(config)
+    return train_policy(config, on_progress)
 
 
 def base_config(
     preset_name: str, data_dirs: tuple[Path, ...], output_dir: Path, **overrides: Any
 ) -> TrainConfig:
     """The base-training config of a preset (the paper's table), with ``overrides``."""
-    chosen = preset(preset_name)
     values: dict[str, Any] = {
         "data_dirs": tuple(Path(d) for d in data_dirs),
         "output_dir": Path(output_dir),
-        "model": chosen.model,
-        "preset": preset_name,
-        "batch_size": chosen.base_batch_size,
-        "optimizer": chosen.base_optimizer,
-        "lr": chosen.base_lr,
-        "lr_schedule": chosen.base_schedule,
+        **base_training_values(preset_name),
     }
     values.update(overrides)
     return TrainConfig(**values)

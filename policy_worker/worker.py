@@ -4,9 +4,18 @@ Every connection first receives ``ServerMetadata``; then it may send ``infer``, 
 ``reset`` and ``load`` (hot reload: the new checkpoint is loaded off the loop and swapped in;
 requests already running finish on the old model). Inference runs in a thread executor, never on
 the event loop, so several clients are served. Malformed, unknown or wrong-shape frames are
-answered with a typed ``ErrorMessage`` and the connection stays open. When an API key is set, the
-opening handshake must carry ``X-API-Key: <key>`` or ``Authorization: Bearer <key>`` (HTTP 401
-otherwise). ``GET /healthz`` answers 200 with the loaded checkpoint id, without a key.
+answered with a typed ``ErrorMessage`` and the connection stays open.
+
+Who may connect (``server.core.worker_auth``): the worker requires an API key unless started with
+``allow_unauthenticated`` (then it binds to loopback only); the opening handshake carries it as
+``Authorization: Bearer <key>``, ``Authorization: Api-Key <key>`` or ``X-API-Key`` (HTTP 401
+otherwise). A handshake with an ``Origin`` header (a web page) gets 403 unless the origin is in
+``allowed_origins``. ``load`` reads only checkpoints under ``checkpoint_roots`` (``forbidden``
+otherwise). One greedy client cannot starve the others: at most ``max_connections`` connections
+(more get HTTP 503) and ``max_in_flight_per_connection`` requests each (the worker reads no further
+frame from a connection until one is answered); the inference queue is FIFO, so every connection
+waits behind at most one request of each other. ``GET /healthz`` answers 200 with the loaded
+checkpoint id and the process id, without a key.
 
 Bonus, openpi compatibility: a frame that is a bare observation map (no ``"type"``), arrays
 (T_o, *shape) or (*shape), is answered openpi-style with ``{"actions", "server_timing"}``.
@@ -15,13 +24,13 @@ Bonus, openpi compatibility: a frame that is a bare observation map (no ``"type"
 from __future__ import annotations
 
 import asyncio
-import hmac
 import json
 import logging
+import os
 import threading
 import time
+from collections.abc import Mapping
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
 from http import HTTPStatus
 from pathlib import Path
 from typing import Any
@@ -29,43 +38,36 @@ from typing import Any
 import numpy as np
 from websockets.asyncio.server import Server, ServerConnection, serve
 from websockets.exceptions import ConnectionClosed
+from websockets.frames import CloseCode
 from websockets.http11 import Request, Response
 
-from policy_worker.errors import CheckpointError, ConfigError, ObservationError
+from policy_worker.checkpoint import resolve_checkpoint_path
+from policy_worker.errors import CheckpointError, CheckpointPathError, ObservationError
 from policy_worker.local_policy import LocalDiffusionPolicy
+from policy_worker.worker_config import WorkerConfig, resolve_api_key, write_served_checkpoint
 from server.core import protocol as p
+from server.core.worker_auth import key_from_headers, key_matches
 
 log = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class WorkerConfig:
-    checkpoint: Path
-    host: str = "127.0.0.1"
-    port: int = 8765  # 0: any free port (see PolicyWorker.port)
-    api_key: str | None = None
-    device: str = "cpu"
-    infer_threads: int = 2
-    max_frame_bytes: int = p.DEFAULT_MAX_FRAME_BYTES
-
-    def __post_init__(self) -> None:
-        if not 0 <= self.port <= 65535:
-            raise ConfigError("port must be in [0, 65535]")
-        if self.infer_threads < 1:
-            raise ConfigError("infer_threads must be >= 1")
-        if self.api_key is not None and not self.api_key:
-            raise ConfigError("api_key must be non-empty when set")
 
 
 class PolicyWorker:
     """Serves one ``LocalDiffusionPolicy`` (swappable by ``load``) to many websocket clients."""
 
-    def __init__(self, config: WorkerConfig, policy: LocalDiffusionPolicy | None = None) -> None:
+    def __init__(
+        self,
+        config: WorkerConfig,
+        policy: LocalDiffusionPolicy | None = None,
+        environ: Mapping[str, str] | None = None,
+    ) -> None:
         self.config = config
+        self._api_key = resolve_api_key(config, os.environ if environ is None else environ)
+        self._roots = tuple(Path(root).resolve() for root in config.load_roots)
         self.policy = policy or LocalDiffusionPolicy.from_checkpoint(config.checkpoint, config.device)
         self._infer_pool = ThreadPoolExecutor(config.infer_threads, thread_name_prefix="policy-infer")
         self._load_pool = ThreadPoolExecutor(1, thread_name_prefix="policy-load")
         self._server: Server | None = None
+        self._connections: set[ServerConnection] = set()
         self.port = config.port
 
     # ------------------------------------------------------------------ lifecycle
@@ -77,9 +79,11 @@ class PolicyWorker:
             self.config.port,
             process_request=self._process_request,
             max_size=2 * self.config.max_frame_bytes,
+            max_queue=2,  # frames buffered per connection before TCP pushes back
             compression=None,
         )
         self.port = next(iter(self._server.sockets)).getsockname()[1]
+        self._record_served(Path(self.config.checkpoint))
         log.info(
             "policy worker on ws://%s:%d (%s)", self.config.host, self.port, self.policy.spec.checkpoint_id
         )
@@ -99,18 +103,33 @@ class PolicyWorker:
     # ------------------------------------------------------------------ HTTP side
 
     def _process_request(self, connection: ServerConnection, request: Request) -> Response | None:
+        origins = request.headers.get_all("Origin")
+        refused = [origin for origin in origins if origin not in self.config.allowed_origins]
+        if refused:
+            return connection.respond(
+                HTTPStatus.FORBIDDEN,
+                f"browser origin {refused[0][:200]!r} may not use the policy worker (allowed_origins)\n",
+            )
         if request.path.split("?")[0] == "/healthz":
-            body = json.dumps({"status": "ok", "checkpoint_id": self.policy.spec.checkpoint_id})
+            body = json.dumps(
+                {"status": "ok", "checkpoint_id": self.policy.spec.checkpoint_id, "pid": os.getpid()}
+            )
             return connection.respond(HTTPStatus.OK, body + "\n")
-        if self.config.api_key is None:
-            return None
-        given = request.headers.get("X-API-Key") or ""
-        auth = request.headers.get("Authorization") or ""
-        if auth.startswith("Bearer "):
-            given = given or auth[len("Bearer ") :]
-        if hmac.compare_digest(given.encode(), self.config.api_key.encode()):
-            return None
-        return connection.respond(HTTPStatus.UNAUTHORIZED, "missing or wrong API key (X-API-Key header)\n")
+        if self._api_key is not None:
+            given = key_from_headers(
+                request.headers.get_all("Authorization"), request.headers.get_all("X-API-Key")
+            )
+            if not key_matches(given, self._api_key):
+                return connection.respond(
+                    HTTPStatus.UNAUTHORIZED,
+                    "missing or wrong API key (Authorization: Bearer <key> or Api-Key <key>)\n",
+                )
+        if len(self._connections) >= self.config.max_connections:
+            return connection.respond(
+                HTTPStatus.SERVICE_UNAVAILABLE,
+                f"the worker serves at most {self.config.max_connections} connections; try again later\n",
+            )
+        return None
 
     # ------------------------------------------------------------------ websocket side
 
@@ -127,13 +146,46 @@ class PolicyWorker:
         )
 
     async def _handle(self, connection: ServerConnection) -> None:
+        if len(self._connections) >= self.config.max_connections:  # raced past _process_request
+            await connection.close(CloseCode.TRY_AGAIN_LATER, "too many connections")
+            return
+        self._connections.add(connection)
+        slots = asyncio.Semaphore(self.config.max_in_flight_per_connection)
+        running: set[asyncio.Task[None]] = set()
+        closed = asyncio.ensure_future(connection.wait_closed())
         try:
             await connection.send(p.encode(self.metadata()))
-            async for frame in connection:
-                reply = await self._answer(frame)
-                await connection.send(reply)
+            while True:
+                # No further frame is read while the connection is at its limit (backpressure).
+                slot = asyncio.ensure_future(slots.acquire())
+                await asyncio.wait((slot, closed), return_when=asyncio.FIRST_COMPLETED)
+                if not slot.done():
+                    slot.cancel()
+                    break
+                try:
+                    frame = await connection.recv()
+                except ConnectionClosed:
+                    break
+                task = asyncio.create_task(self._answer_and_send(connection, frame, slots))
+                running.add(task)
+                task.add_done_callback(running.discard)
         except ConnectionClosed:
             pass  # the client went away, possibly mid-request: nothing to answer
+        finally:
+            closed.cancel()
+            for task in running:  # queued inference of a gone client is dropped (a load completes)
+                task.cancel()
+            self._connections.discard(connection)
+
+    async def _answer_and_send(
+        self, connection: ServerConnection, frame: str | bytes, slots: asyncio.Semaphore
+    ) -> None:
+        try:
+            await connection.send(await self._answer(frame))
+        except ConnectionClosed:
+            pass
+        finally:
+            slots.release()
 
     async def _answer(self, frame: str | bytes) -> bytes:
         request_id = -1
@@ -146,15 +198,8 @@ class PolicyWorker:
             message = _decode_payload(payload)
             request_id = int(getattr(message, "request_id", -1))
             return p.encode(await self._dispatch(message))
-        except p.ProtocolError as exc:
-            return p.encode(p.error_from_exception(exc, request_id))
-        except ObservationError as exc:
-            return p.encode(p.ErrorMessage(p.ErrorCode.INVALID_FIELD, str(exc), request_id))
-        except CheckpointError as exc:
-            return p.encode(p.ErrorMessage(p.ErrorCode.BAD_REQUEST, str(exc), request_id))
         except Exception as exc:  # the worker must survive anything one request does
-            log.exception("request %d failed", request_id)
-            return p.encode(p.ErrorMessage(p.ErrorCode.INTERNAL, f"{type(exc).__name__}: {exc}", request_id))
+            return p.encode(_error_reply(exc, request_id))
 
     async def _dispatch(self, message: p.Message) -> p.Message:
         loop = asyncio.get_running_loop()
@@ -177,14 +222,30 @@ class PolicyWorker:
                 policy.reset()
                 return p.Ack(rid, policy.spec.checkpoint_id)
             case p.LoadRequest(request_id=rid, checkpoint_path=path):
-                new = await loop.run_in_executor(
-                    self._load_pool, LocalDiffusionPolicy.from_checkpoint, Path(path), self.config.device
-                )
-                self.policy = new
-                log.info("loaded checkpoint %s from %s", new.spec.checkpoint_id, path)
-                return p.Ack(rid, new.spec.checkpoint_id)
+                resolved = resolve_checkpoint_path(path, self._roots)
+                # Shielded: a load that started is swapped in even if its client goes away.
+                return p.Ack(rid, await asyncio.shield(self._load(resolved)))
             case _:
                 raise p.UnknownMessageType(f"the worker does not answer {message.TYPE!r}")
+
+    async def _load(self, path: Path) -> str:
+        new = await asyncio.get_running_loop().run_in_executor(
+            self._load_pool, LocalDiffusionPolicy.from_checkpoint, path, self.config.device
+        )
+        self.policy = new
+        self._record_served(path)
+        log.info("loaded checkpoint %s from %s", new.spec.checkpoint_id, path)
+        return new.spec.checkpoint_id
+
+    def _record_served(self, checkpoint: Path) -> None:
+        if self.config.served_checkpoint_file is None:
+            return
+        try:
+            write_served_checkpoint(self.config.served_checkpoint_file, checkpoint)
+        except OSError as exc:  # the model is served either way; a restart would use the older one
+            log.warning(
+                "cannot record the served checkpoint in %s: %s", self.config.served_checkpoint_file, exc
+            )
 
     async def _answer_openpi(self, payload: dict[Any, Any]) -> bytes:
         policy = self.policy
@@ -200,6 +261,21 @@ class PolicyWorker:
         )
         timing = {"infer_ms": (time.perf_counter() - t0) * 1000.0, **chunk.timings_ms}
         return p.packb({"actions": chunk.actions, "confidence": chunk.confidence, "server_timing": timing})
+
+
+def _error_reply(exc: Exception, request_id: int) -> p.ErrorMessage:
+    """The typed error that answers a failed request."""
+    match exc:
+        case p.ProtocolError():
+            return p.error_from_exception(exc, request_id)
+        case ObservationError():
+            return p.ErrorMessage(p.ErrorCode.INVALID_FIELD, str(exc), request_id)
+        case CheckpointPathError():
+            return p.ErrorMessage(p.ErrorCode.FORBIDDEN, str(exc), request_id)
+        case CheckpointError():
+            return p.ErrorMessage(p.ErrorCode.BAD_REQUEST, str(exc), request_id)
+    log.error("request %d failed", request_id, exc_info=exc)
+    return p.ErrorMessage(p.ErrorCode.INTERNAL, f"{type(exc).__name__}: {exc}", request_id)
 
 
 def _decode_payload(payload: object) -> p.Message:

@@ -1,43 +1,71 @@
-"""``blendagger demos``: record scripted base demonstrations (heavy imports inside the handler)."""
+"""``blendagger demos``: record scripted base demonstrations (heavy imports inside the handler).
+
+The flags are :class:`DemosCommand`'s fields, the simulation's being ``MujocoConfig``'s
+(``--task``, ``--robots``, ``--seed``, ``--cameras``, ...), with their docstrings as help.
+"""
 
 from __future__ import annotations
 
-import argparse
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Annotated
+
+import tyro
+
+from robot_adapters.mujoco_sim import MujocoConfig
 
 
-def register(sub: Any) -> None:
-    parser = sub.add_parser(
-        "demos",
-        help="record successful scripted-expert demonstrations in the episode format",
-        description="Record base demonstrations with the scripted expert; failed attempts are discarded.",
+@dataclass(frozen=True)
+class DemosCommand:
+    """Record successful scripted-expert demonstrations in the episode format (lift,
+    pick_place_can, door, cupboard_stowing); failed attempts are discarded. Attempts use seeds
+    seed, seed + 1, ..."""
+
+    episodes: int
+    """successful episodes to keep"""
+    out: Path
+    """output directory"""
+    max_attempts: int | None = None
+    """attempts before giving up (None: 2 * episodes + 5)"""
+    sim: Annotated[MujocoConfig, tyro.conf.arg(name="")] = field(default_factory=MujocoConfig)
+    """the simulation (its task, robot and first seed)"""
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1:
+            raise ValueError(f"episodes must be >= 1, got {self.episodes}")
+        if self.max_attempts is not None and self.max_attempts < self.episodes:
+            raise ValueError(f"max_attempts must be >= episodes, got {self.max_attempts}")
+
+
+def parse_demos(argv: Sequence[str]) -> DemosCommand:
+    return tyro.cli(
+        DemosCommand, args=list(argv), prog="blendagger demos", config=(tyro.conf.EnumChoicesFromValues,)
     )
-    parser.add_argument("--task", required=True, help="lift | pick_place_can | door | cupboard_stowing")
-    parser.add_argument("--episodes", type=int, required=True, help="successful episodes to keep")
-    parser.add_argument("--out", type=Path, required=True, help="output directory")
-    parser.add_argument("--seed", type=int, default=0, help="first seed (attempts use seed, seed+1, ...)")
-    parser.add_argument("--robots", default="Panda", help="robosuite robot name (Panda, XArm7, ...)")
-    parser.add_argument("--max-attempts", type=int, default=None)
-    parser.set_defaults(handler=_demos)
 
 
-def _demos(args: argparse.Namespace) -> int:
+def demos_main(argv: Sequence[str]) -> int:
+    return _demos(parse_demos(argv))
+
+
+def _demos(command: DemosCommand) -> int:
     from robot_adapters.demos import DemoError, record_demos
 
+    sim = command.sim
     try:
         paths = record_demos(
-            args.task,
-            args.episodes,
-            args.out,
-            seed=args.seed,
-            robots=args.robots,
-            max_attempts=args.max_attempts,
+            sim.task,
+            command.episodes,
+            command.out,
+            seed=sim.seed,
+            robots=sim.robots,
+            max_attempts=command.max_attempts,
+            config=sim,
         )
     except DemoError as exc:
         print(f"error: {exc}")
         return 1
     for path in paths:
         print(path)
-    print(f"recorded {len(paths)} successful demonstrations of {args.task} in {args.out}")
+    print(f"recorded {len(paths)} successful demonstrations of {sim.task} in {command.out}")
     return 0

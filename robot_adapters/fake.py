@@ -48,17 +48,27 @@ class FakeConfig:
     """Configuration of :class:`FakeAdapter` (units in the names)."""
 
     control_rate_hz: float = 30.0
+    """Commands per second the fake robot integrates at [Hz]."""
     max_linear_m_s: float = 0.25
+    """End-effector speed of a normalised 1.0 [m/s]."""
     max_angular_rad_s: float = 1.0
+    """Rotation speed of a normalised 1.0 [rad/s]."""
     gripper_speed_m_s: float = 0.1  # finger speed
     home_position_m: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    """End-effector start position [m]."""
     workspace_min_m: tuple[float, float, float] = (-0.3, -0.3, 0.8)
+    """Lower corner of the workspace box [m]."""
     workspace_max_m: tuple[float, float, float] = (0.3, 0.3, 1.3)
+    """Upper corner of the workspace box [m]."""
     max_axis: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
+    """Per-axis bound of a normalised command (x, y, z, roll, pitch, yaw)."""
     start_noise_m: float = 0.05  # uniform start offset per axis
     goal_tolerance_m: float = 0.02
+    """Distance to the goal that counts as reached [m]."""
     command_latency_s: float = 0.0
+    """Injected delay of each command [s]."""
     observe_latency_s: float = 0.0
+    """Injected delay of each observation [s]."""
     fault_on_call: int | None = None  # the Nth command (1-based) raises AdapterFault
     seed: int = 0  # used for resets without a seed
 

@@ -61,19 +61,27 @@ class MujocoConfig:
     """
 
     task: str = "lift"
+    """Project task (lift, pick_place_can, door, cupboard_stowing) or robosuite environment."""
     robots: str = "Panda"  # any robosuite robot name, e.g. "XArm7"
     control_rate_hz: float = 30.0
+    """robosuite's control frequency; must match the loop's rate [Hz]."""
     horizon_steps: int | None = None  # None: the task's default
     cameras: tuple[str, ...] = ()  # e.g. ("agentview", "robot0_eye_in_hand"); () = no rendering
     camera_height_px: int = 84
+    """Height of rendered camera images [px]."""
     camera_width_px: int = 84
+    """Width of rendered camera images [px]."""
     joint_noise_rad: float = 0.02  # uniform noise on the robot's start joint angles
     max_axis: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
+    """Per-axis bound of a normalised command (x, y, z, roll, pitch, yaw)."""
     workspace_min_m: tuple[float, float, float] | None = None  # None: the task's box
     workspace_max_m: tuple[float, float, float] | None = None
+    """Upper corner of the end effector's box (None: the task's) [m]."""
     observation_keys: tuple[str, ...] = LOW_DIM_KEYS
+    """Observation keys the adapter reports."""
     seed: int = 0  # seed of the first reset without a seed, and of the model's sizes
     env_kwargs: dict[str, Any] = field(default_factory=dict)
+    """More keyword arguments for robosuite.make (station file only)."""
 
     def __post_init__(self) -> None:
         if self.control_rate_hz <= 0:

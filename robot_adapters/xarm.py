@@ -4,32 +4,36 @@
 ``vc_set_cartesian_velocity(speeds, is_radian=True, is_tool_coord=False,
 duration=command_duration_s)``. The controller keeps a velocity for at most
 ``command_duration_s`` (default 0.1 s, three ticks at 30 Hz), so if the loop or the network
-stalls the arm stops by itself and no interpolation thread is needed (servo mode 1 would need
-a thread streaming poses at >= 100 Hz and stops dead when the stream stops). ``duration``
-needs firmware >= 1.8.0.
+stalls the arm stops by itself and no interpolation thread is needed (servo mode 1,
+``set_servo_cartesian``, would need a thread streaming poses at >= 100 Hz and stops dead when
+the stream stops). ``duration`` needs firmware >= 1.8.0.
 
-Units (checked against the SDK source, ``xarm/wrapper/xarm_api.py``): translation speeds in
-**mm/s**; with ``is_radian=True`` the rotation speeds ``spd_rx, spd_ry, spd_rz`` are **rad/s**
-about the base axes (an axis-angle rate in the base frame, the project's convention). A
-normalised 1.0 means ``max_linear_mm_s`` and ``max_angular_rad_s``. Gripper: -1 open .. +1
-closed maps linearly onto ``gripper_open_pos`` .. ``gripper_closed_pos`` (xArm Gripper units).
+Units (checked against the SDK source, ``xarm/x3/xarm.py``): translation speeds in **mm/s**;
+with ``is_radian=True`` the rotation speeds ``spd_rx, spd_ry, spd_rz`` are **rad/s** about the
+base axes (an axis-angle rate in the base frame, the project's convention). A normalised 1.0
+means ``max_linear_mm_s`` and ``max_angular_rad_s``, and these are also caps on the *norm* of
+the translation and of the rotation rate (:func:`cap_speed_norms`: a diagonal command is
+scaled down, not 1.7 times faster). Gripper: -1 open .. +1 closed maps linearly onto
+``gripper_open_pos`` .. ``gripper_closed_pos`` (xArm Gripper units).
 
-Safety in depth: the software clamp (:mod:`robot_adapters.safety`) on every command; the
-controller's reduced mode with a TCP boundary fence (the workspace box plus
-``fence_margin_m``; ``set_reduced_tcp_boundary`` + ``set_fence_mode``) and a reduced TCP speed;
-the SDK's error/warn callback (its report thread) turns a controller error (and, by default, a
-warning) into a fault that holds the arm and refuses commands until ``reset()``; a lost link
-is a fault too, with optional automatic reconnects. ``emergency_stop`` calls the SDK's.
+Safety in depth: the software clamp (:mod:`robot_adapters.safety`: range, per-axis caps, the
+workspace box) and the norm caps on every command; the controller's reduced mode with a TCP
+boundary fence (the box plus ``fence_margin_m``; ``set_reduced_tcp_boundary`` +
+``set_fence_mode``) and a reduced TCP speed; the SDK's error/warn callback (its report thread)
+turns a controller error (and, by default, a warning) into a fault that holds the arm and
+refuses commands until ``reset()``; a lost link is a fault too (automatic reconnects with
+``reconnect_attempts``, and ``reset()`` always tries once). ``emergency_stop`` calls the SDK's
+(``set_state(4)``; the SDK's docstring says it re-enables, its code since 1.5 does not, and
+this adapter refuses commands on its own flag either way); the controller's e-stop button is
+controller error 1, which ``reset()`` refuses to pass while it is pushed in.
 """
 
 from __future__ import annotations
 
-import math
+import logging
 import threading
 import time
-from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Any
+from typing import Any, Final
 
 import numpy as np
 
@@ -44,71 +48,39 @@ from robot_adapters.base import (
     TaskProgress,
 )
 from robot_adapters.safety import GRIPPER_INDEX, SafetyLimits, clamp_command
+from robot_adapters.xarm_config import MODE_CARTESIAN_VELOCITY, MODE_POSITION, XArmConfig
+from robot_adapters.xarm_state import (
+    ControllerSafety,
+    describe_code,
+    open_api,
+    read_controller_safety,
+    read_observation,
+    rpy_to_quat,
+    sdk_code,
+)
 
-MODE_CARTESIAN_VELOCITY = 5
-MODE_POSITION = 0
-MAX_REDUCED_TCP_SPEED_MM_S = 200.0  # the "reduced" speed cap this adapter allows at most
-FINGER_OPEN_M = 0.0425  # xArm Gripper: 85 mm stroke, two fingers
-ZERO_TWIST = [0.0] * 6
+__all__ = ["XArmAdapter", "XArmConfig", "cap_speed_norms", "rpy_to_quat"]
+
+log = logging.getLogger(__name__)
+ZERO_TWIST: Final = [0.0] * 6
 
 
-def _default_api_factory(ip: str) -> Any:
-    from xarm.wrapper import XArmAPI
-
-    return XArmAPI(ip, is_radian=True, do_not_open=True)
-
-
-@dataclass(frozen=True)
-class XArmConfig:
-    """Configuration of :class:`XArmAdapter`. Workspace in metres, base frame."""
-
-    ip: str
-    dof: int = 7
-    control_rate_hz: float = 30.0
-    max_linear_mm_s: float = 100.0  # what a normalised 1.0 means
-    max_angular_rad_s: float = 0.5
-    command_duration_s: float = 0.1  # the arm stops this long after the last command
-    reduced_max_tcp_speed_mm_s: float = MAX_REDUCED_TCP_SPEED_MM_S
-    workspace_min_m: tuple[float, float, float] = (0.15, -0.35, 0.02)
-    workspace_max_m: tuple[float, float, float] = (0.65, 0.35, 0.50)
-    fence_margin_m: float = 0.03  # the controller's fence sits this far outside the box
-    max_axis: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
-    has_gripper: bool = True
-    gripper_open_pos: float = 850.0
-    gripper_closed_pos: float = 0.0
-    gripper_speed_rpm: float = 3000.0
-    gripper_deadband: float = 0.02  # normalised change below which the gripper is not resent
-    home_pose_mm_rad: tuple[float, ...] | None = None  # (x, y, z, roll, pitch, yaw) for reset()
-    fault_on_warn: bool = True
-    reconnect_attempts: int = 0  # automatic reconnects when the link drops (0: manual)
-    reconnect_delay_s: float = 0.5
-    n_subtasks: int = 1  # progress is labelled by staff (``label_progress``)
-    api_factory: Callable[[str], Any] | None = None  # tests inject a fake XArmAPI
-
-    def __post_init__(self) -> None:
-        if not self.ip:
-            raise ValueError("XArmConfig needs ip, the arm's address")
-        if self.dof not in (5, 6, 7):
-            raise ValueError(f"dof must be 5, 6 or 7, got {self.dof}")
-        if min(self.control_rate_hz, self.max_linear_mm_s, self.max_angular_rad_s) <= 0:
-            raise ValueError("control_rate_hz, max_linear_mm_s and max_angular_rad_s must be positive")
-        if not 1.0 / self.control_rate_hz <= self.command_duration_s <= 1.0:
-            raise ValueError(
-                "command_duration_s must be at least one control tick (else the arm stutters) "
-                "and at most 1 s (so it stops on its own)"
-            )
-        if not self.max_linear_mm_s <= self.reduced_max_tcp_speed_mm_s <= MAX_REDUCED_TCP_SPEED_MM_S:
-            raise ValueError(
-                f"need max_linear_mm_s <= reduced_max_tcp_speed_mm_s <= {MAX_REDUCED_TCP_SPEED_MM_S}"
-            )
-        if any(lo >= hi for lo, hi in zip(self.workspace_min_m, self.workspace_max_m, strict=True)):
-            raise ValueError("workspace_min_m must be below workspace_max_m on every axis")
-        if self.fence_margin_m < 0 or self.gripper_deadband < 0 or self.reconnect_attempts < 0:
-            raise ValueError("fence_margin_m, gripper_deadband and reconnect_attempts must be >= 0")
-        if self.home_pose_mm_rad is not None and len(self.home_pose_mm_rad) != 6:
-            raise ValueError("home_pose_mm_rad needs (x, y, z, roll, pitch, yaw)")
-        if self.n_subtasks < 1:
-            raise ValueError("n_subtasks must be >= 1")
+def cap_speed_norms(sent: SentCommand) -> SentCommand:
+    """``sent`` with its translation and its rotation each scaled to a norm of at most 1.0."""
+    if sent.refused:
+        return sent
+    action = sent.action.copy()  # (7,)
+    capped = False
+    for part in (slice(0, 3), slice(3, 6)):
+        norm = float(np.linalg.norm(action[part]))
+        if norm > 1.0:
+            action[part] /= norm
+            capped = True
+    if not capped:
+        return sent
+    reasons = [r for r in sent.reason.split(",") if r]
+    reason = ",".join([*reasons, "speed"] if "speed" not in reasons else reasons)
+    return SentCommand(action, clamped=True, refused=False, reason=reason)
 
 
 class XArmAdapter(RobotAdapter):
@@ -129,7 +101,7 @@ class XArmAdapter(RobotAdapter):
             max_axis=config.max_axis,
             workspace_min_m=config.workspace_min_m,
             workspace_max_m=config.workspace_max_m,
-            step_m=config.max_linear_mm_s / 1000.0 / config.control_rate_hz,
+            step_m=config.step_m,
         )
 
     # ------------------------------------------------------------------ interface
@@ -160,17 +132,28 @@ class XArmAdapter(RobotAdapter):
         return self._fault
 
     def connect(self) -> None:
+        """Open the link and configure the arm: fence, reduced mode, gripper, velocity mode.
+
+        A failed attempt leaves the adapter as it was (a lost link stays a lost link).
+        """
         with self._lock:
             if self.connected:
                 return
-            if self.api is not None:
-                self._drop_api()
-            factory = self.config.api_factory or _default_api_factory
-            api = factory(self.config.ip)
+            api = open_api(self.config)
             try:
                 api.connect()
             except Exception as exc:  # the SDK raises a bare Exception when the socket fails
                 raise AdapterFault(f"cannot connect to the xArm at {self.config.ip}: {exc}") from exc
+            if not api.connected:
+                raise AdapterFault(f"cannot connect to the xArm at {self.config.ip}: no link after connect()")
+            if int(api.axis) != self.config.dof:
+                api.disconnect()
+                raise AdapterFault(
+                    f"the xArm at {self.config.ip} has {api.axis} joints but xarm.dof is "
+                    f"{self.config.dof}; set xarm.dof = {api.axis}"
+                )
+            if self.api is not None:
+                self._drop_api(keep=api)
             self.api = api
             self._link_lost = False
             self._fault = None
@@ -180,10 +163,16 @@ class XArmAdapter(RobotAdapter):
             self._setup()
 
     def reset(self, seed: int | None = None) -> dict[str, Array]:
-        """Clear faults and the emergency stop, go to the home pose if one is set, hold."""
+        """Reconnect if the link was lost, clear faults and the emergency stop, go home, hold.
+
+        Refuses (:class:`AdapterFault`) while the controller keeps an error after
+        ``clean_error`` (the e-stop button still pushed in, for one).
+        """
         with self._lock:
             api = self._require_api()
-            self._ensure_link()
+            if not self.connected:
+                self._reconnect(max(1, self.config.reconnect_attempts))
+                api = self.api
             api.clean_error()
             api.clean_warn()
             self._check(api.motion_enable(enable=True), "motion_enable")
@@ -195,6 +184,14 @@ class XArmAdapter(RobotAdapter):
                 self._check(code, "set_position")
             self._check(api.set_mode(MODE_CARTESIAN_VELOCITY), "set_mode(5)")
             self._check(api.set_state(0), "set_state(0)")
+            code, codes = api.get_err_warn_code()
+            self._check(code, "get_err_warn_code")
+            error = int(codes[0])
+            if error:
+                self._fault = (
+                    f"xArm controller error {describe_code('error', error)} persists after clean_error"
+                )
+                raise AdapterFault(f"{self._fault}; remove its cause (release the e-stop button), then retry")
             self._fault = None
             self.estopped = False
             self._progress = TaskProgress(success=False, highest_subtask=0)
@@ -202,24 +199,9 @@ class XArmAdapter(RobotAdapter):
 
     def observe(self) -> dict[str, Array]:
         with self._lock:
-            api = self._require_api()
-            code, pose = api.get_position(is_radian=True)
-            self._check(code, "get_position")
-            code, joints = api.get_servo_angle(is_radian=True)
-            self._check(code, "get_servo_angle")
-            finger = FINGER_OPEN_M * (1.0 - self._gripper) / 2.0
-            if self.config.has_gripper:
-                code, position = api.get_gripper_position()
-                if code == 0 and position is not None:
-                    c = self.config
-                    span = c.gripper_open_pos - c.gripper_closed_pos
-                    finger = FINGER_OPEN_M * (float(position) - c.gripper_closed_pos) / span
-            return {
-                "robot0_eef_pos": np.asarray(pose[:3], dtype=np.float64) / 1000.0,
-                "robot0_eef_quat": rpy_to_quat(*pose[3:6]),
-                "robot0_gripper_qpos": np.array([finger, -finger]),
-                "robot0_joint_pos": np.asarray(joints[: self.config.dof], dtype=np.float64),
-            }
+            self._require_api()
+            self._ensure_link()
+            return read_observation(self.api, self.config, self._check, self._gripper)
 
     def command(self, action: Array) -> SentCommand:
         with self._lock:
@@ -233,7 +215,9 @@ class XArmAdapter(RobotAdapter):
             code, pose = api.get_position(is_radian=True)
             self._check(code, "get_position")
             position_m = np.asarray(pose[:3], dtype=np.float64) / 1000.0
-            sent = clamp_command(action, self._limits, position_m, hold_gripper=self._gripper)
+            sent = cap_speed_norms(
+                clamp_command(action, self._limits, position_m, hold_gripper=self._gripper)
+            )
             c = self.config
             twist = [float(v) * c.max_linear_mm_s for v in sent.action[:3]]
             twist += [float(v) * c.max_angular_rad_s for v in sent.action[3:6]]
@@ -244,13 +228,13 @@ class XArmAdapter(RobotAdapter):
 
     def hold(self) -> None:
         with self._lock:
-            if self.api is not None and self.connected:
+            if self.connected:
                 self._send_twist(ZERO_TWIST)
 
     def emergency_stop(self) -> None:
         with self._lock:
             self.estopped = True
-            if self.api is not None:
+            if self.connected:  # on a dead link the SDK would retry set_state(4) for 3 s
                 self.api.emergency_stop()
 
     def progress(self) -> TaskProgress:
@@ -269,17 +253,31 @@ class XArmAdapter(RobotAdapter):
                 self.hold()
                 self._drop_api()
 
+    def controller_safety(self) -> ControllerSafety:
+        """The reduced mode, fence and TCP speed cap the controller reports now."""
+        with self._lock:
+            self._require_api()
+            self._ensure_link()
+            return read_controller_safety(self.api, self._check)
+
     # ------------------------------------------------------------------ internals
 
     def _setup(self) -> None:
         api, c = self.api, self.config
+        code, codes = api.get_err_warn_code()
+        self._check(code, "get_err_warn_code")
+        error, warn = int(codes[0]), int(codes[1])
+        if error or warn:
+            log.warning(
+                "xArm at %s: clearing controller error %s, warning %s found at connect",
+                c.ip,
+                describe_code("error", error),
+                describe_code("warn", warn),
+            )
         api.clean_error()
         api.clean_warn()
         self._check(api.motion_enable(enable=True), "motion_enable")
-        lo = [round((v - c.fence_margin_m) * 1000.0) for v in c.workspace_min_m]
-        hi = [round((v + c.fence_margin_m) * 1000.0) for v in c.workspace_max_m]
-        boundary = [hi[0], lo[0], hi[1], lo[1], hi[2], lo[2]]  # the SDK's max/min order
-        self._check(api.set_reduced_tcp_boundary(boundary), "set_reduced_tcp_boundary")
+        self._check(api.set_reduced_tcp_boundary(c.fence_boundary_mm), "set_reduced_tcp_boundary")
         fence = getattr(api, "set_fence_mode", None) or api.set_fense_mode  # older SDK spelling
         self._check(fence(True), "set_fence_mode")
         self._check(api.set_reduced_max_tcp_speed(c.reduced_max_tcp_speed_mm_s), "set_reduced_max_tcp_speed")
@@ -308,24 +306,41 @@ class XArmAdapter(RobotAdapter):
         self._gripper_sent = gripper
 
     def _ensure_link(self) -> None:
+        """Nothing while the link is up; else reconnect (``reconnect_attempts``) and fail this call."""
         if self.connected:
             return
-        for attempt in range(1, self.config.reconnect_attempts + 1):
+        if self.config.reconnect_attempts == 0:
+            raise AdapterFault("the xArm connection is lost; start a new episode (reset) to reconnect")
+        attempt = self._reconnect(self.config.reconnect_attempts)
+        raise AdapterFault(
+            f"the xArm connection was lost and reconnected on attempt {attempt}; this tick was not sent"
+        )
+
+    def _reconnect(self, attempts: int) -> int:
+        """Reconnect (a fresh SDK object, configured from scratch); the attempt that worked."""
+        error: AdapterFault | None = None
+        for attempt in range(1, attempts + 1):
             try:
                 self.connect()
-            except AdapterFault:
-                time.sleep(self.config.reconnect_delay_s)
+            except AdapterFault as exc:
+                error = exc
+                if attempt < attempts:
+                    time.sleep(self.config.reconnect_delay_s)
                 continue
-            raise AdapterFault(
-                f"the xArm connection was lost and reconnected on attempt {attempt}; this tick was not sent"
-            )
-        raise AdapterFault("the xArm connection is lost; call connect() to reconnect")
+            return attempt
+        self._fault = f"the xArm connection is lost and {attempts} reconnect attempt(s) failed: {error}"
+        raise AdapterFault(self._fault)
 
-    def _drop_api(self) -> None:
+    def _drop_api(self, keep: Any = None) -> None:
+        """Forget the SDK object: release its callbacks, disconnect it (unless it is ``keep``,
+        the object a reconnect just opened: the SDK fake hands out one object per arm)."""
+        api, self.api = self.api, None
         try:
-            self.api.disconnect()
+            api.release_error_warn_changed_callback(self._on_error_warn)
+            api.release_connect_changed_callback(self._on_connect_changed)
         finally:
-            self.api = None
+            if api is not keep:
+                api.disconnect()
 
     def _on_error_warn(self, data: dict[str, Any]) -> None:
         """The SDK's report thread: an error (or a warning) faults and holds the arm."""
@@ -335,24 +350,24 @@ class XArmAdapter(RobotAdapter):
             if warn:
                 self.warnings.append(warn)
             if error:
-                self._fault = f"xArm controller error {error}"
+                self._fault = f"xArm controller error {describe_code('error', error)}"
             elif warn and self.config.fault_on_warn:
-                self._fault = f"xArm controller warning {warn}"
+                self._fault = f"xArm controller warning {describe_code('warn', warn)}"
             else:
                 return
-            if self.api is not None:
+            if self.connected:
                 self._send_twist(ZERO_TWIST)
 
     def _on_connect_changed(self, data: dict[str, Any]) -> None:
         if not data.get("connected", True):
             self._link_lost = True
 
-    def _check(self, code: Any, what: str) -> None:
-        value = code[0] if isinstance(code, (list, tuple)) and code else code
-        if value in (0, None):
+    def _check(self, reply: Any, what: str) -> None:
+        code = sdk_code(reply)
+        if code == 0:
             return
-        self._fault = f"xArm {what} returned code {value}"
-        if self.api is not None and what != "vc_set_cartesian_velocity":
+        self._fault = f"xArm {what} returned code {code}"
+        if self.connected and what != "vc_set_cartesian_velocity":
             self._send_twist(ZERO_TWIST)
         raise AdapterFault(self._fault)
 
@@ -360,18 +375,3 @@ class XArmAdapter(RobotAdapter):
         if self.api is None:
             raise NotConnected("XArmAdapter: call connect() first")
         return self.api
-
-
-def rpy_to_quat(roll: float, pitch: float, yaw: float) -> Array:
-    """xArm's roll/pitch/yaw (rad, R = Rz(yaw) Ry(pitch) Rx(roll)) -> (4,) xyzw quaternion."""
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return np.array(
-        [
-            sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy,
-            cr * cp * cy + sr * sp * sy,
-        ]
-    )

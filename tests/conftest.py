@@ -1,20 +1,23 @@
 """Suite-wide pytest options.
 
-``--xarm-ip`` (or ``$BLENDAGGER_XARM_IP``) names a real UFACTORY xArm for the tests marked
-``hardware``: ``pytest -m hardware --xarm-ip=192.168.1.xxx``. Registered here, at the top
-level, so it works whatever paths are given on the command line.
+``--station FILE`` (or ``$BLENDAGGER_STATION``) names the station file of a real robot for the
+tests marked ``hardware`` (``tests/hardware/``): ``pytest -m hardware --station lab_xarm.toml``.
+It replaces the former ``--xarm-ip``: the file carries the arm's address and also the fence,
+speed caps and gripper the hardware tests must respect. Registered here, at the top level, so it
+works whatever paths are given on the command line.
 """
 
 from __future__ import annotations
 
 import pytest
 
-XARM_IP_ENV = "BLENDAGGER_XARM_IP"
+STATION_ENV = "BLENDAGGER_STATION"
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:
     parser.addoption(
-        "--xarm-ip",
+        "--station",
         default=None,
-        help=f"address of a real UFACTORY xArm for tests marked hardware (or set {XARM_IP_ENV})",
+        metavar="FILE",
+        help=f"station file of a real robot for the tests marked hardware (or set {STATION_ENV})",
     )

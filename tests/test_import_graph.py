@@ -123,7 +123,8 @@ def test_a_planted_cycle_is_caught(tmp_path: Path) -> None:
     root = _planted_copy(tmp_path)
     # A function-local import back from the kernel to the module that imports it.
     kernel = root / "server" / "core" / "arbitration_kernel.py"
-    kernel.write_text(kernel.read_text() + "\n\ndef _planted():\n    from server.core import arbitration  # noqa\n")
+    planted = "\n\ndef _planted():\n    from server.core import arbitration  # noqa\n"
+    kernel.write_text(kernel.read_text() + planted)
     code = (
         "import grimp;"
         "from tests.test_import_graph import import_cycles;"

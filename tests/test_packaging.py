@@ -37,4 +37,4 @@ def test_cli_help_and_version():
 
 
 def test_cli_help_does_not_import_torch():
-    assert "torch" not in _modules_after("from server.cli.main import build_parser; build_parser()")
+    assert "torch" not in _modules_after("from server.cli.main import main; main(['--help'])")

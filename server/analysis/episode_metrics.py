@@ -51,6 +51,7 @@ _GROUP_INDICES = {"xy": (0, 1), "z": (2,), "rot": (3, 4, 5)}
 class MetricsConfig:
     joint_key: str = DEFAULT_JOINT_KEY  # observation key with joint angles [rad]
     state: StateDistanceConfig = field(default_factory=StateDistanceConfig)
+    """kNN state distance to the training data."""
     response_tolerance: float = DEFAULT_TOLERANCE  # the 20% rule
     discontinuity_dims: tuple[int, ...] = ARM_DIMS  # action dims of the discontinuity norm
 

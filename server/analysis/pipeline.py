@@ -6,7 +6,7 @@ collection episodes of rounds < r (DAgger aggregation, one lineage per method). 
 ``round`` count as round 1 (measured against the demos alone). Evaluation episodes contribute
 success and the highest subtask; demonstrations only feed the training data.
 
-Only the joint-angle observation is kept in memory (camera images are dropped on reading).
+Only the joint-angle observation is kept in memory (camera frames are not even decoded).
 """
 
 from __future__ import annotations
@@ -28,6 +28,7 @@ from server.analysis.episode_metrics import (
 )
 from server.analysis.exceptions import AnalysisError
 from server.analysis.results import ExperimentResults
+from server.analysis.training_curves import find_loss_logs
 from server.core.episode_format import (
     EPISODE_SUFFIX,
     Episode,
@@ -73,7 +74,7 @@ def load_episodes(directories: Iterable[Path], joint_key: str) -> Loaded:
             if header.source is EpisodeSource.EVALUATION:
                 loaded.evaluations.append(summary_metrics(header, footer))
             else:
-                loaded.episodes.append(_light(read_episode(path), joint_key))
+                loaded.episodes.append(_light(read_episode(path, images=False), joint_key))
     return loaded
 
 
@@ -145,10 +146,12 @@ def analyze_folders(
     block: str = "task",
     reference: str | None = None,
     notes: dict[str, str] | None = None,
+    checkpoints: Sequence[Path] = (),
 ) -> Written:
     """Everything ``blendagger analyze`` does, for callers such as the experiment runner: load the
     folders (and results.json files with more records, e.g. evaluation summaries), compute the
-    metrics, write ``out/report.md``, the figures and ``out/results.json``."""
+    metrics, write ``out/report.md``, the figures and ``out/results.json``. The loss curves of
+    ``checkpoints`` and of every checkpoint found under the folders (``losses.csv``) are plotted."""
     from server.analysis.report import render_report  # matplotlib only when writing
 
     cfg = config or MetricsConfig()
@@ -164,5 +167,6 @@ def analyze_folders(
         raise AnalysisError(f"no episodes under {episodes}")
     analysis = analyze_episodes(loaded.episodes, [*loaded.evaluations, *extra], cfg)
     results = ExperimentResults(analysis.results.episodes, dict(notes or {}))
-    report = render_report(results, out, analysis.example, block, reference)
+    loss_logs = find_loss_logs([episodes, *training, *checkpoints])
+    report = render_report(results, out, analysis.example, block, reference, loss_logs)
     return Written(report, analysis._replace(results=results))

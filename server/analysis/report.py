@@ -5,14 +5,15 @@ the figures: success per round per method (bars stacked by the highest subtask r
 as mean +- SD), alpha over time for an example episode with the intervention spans shaded,
 action discontinuity and trajectory distance per method (mean and 95% CI over episodes); and
 the tables: the ablation table with responsiveness, alpha during interventions, the metric
-means and the Bayes factors with the paper's interpretation. Without matplotlib the report is
-written without figures and says so.
+means and the Bayes factors with the paper's interpretation; with ``loss_logs``, the training
+loss curve of each checkpoint (``server.analysis.training_curves``). Without matplotlib the
+report is written without figures and says so.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +32,7 @@ from server.analysis.results import (
     responsiveness_by_method,
     success_table,
 )
+from server.analysis.training_curves import loss_section
 from server.core.episode_format import Episode
 
 
@@ -274,8 +276,11 @@ def render_report(
     example: Episode | None = None,
     block: str = "task",
     reference: str | None = None,
+    loss_logs: Sequence[Path] = (),
 ) -> Path:
-    """Write ``report.md`` (and figures, ``results.json``) into ``out_dir``; returns the report path."""
+    """Write ``report.md`` (and figures, ``results.json``) into ``out_dir``; returns the report path.
+
+    ``loss_logs``: checkpoints' ``losses.csv`` files, plotted in a "Training loss" section."""
     out_dir.mkdir(parents=True, exist_ok=True)
     plt = _pyplot()
     lines = ["# BlenDAgger analysis report", ""]
@@ -297,6 +302,7 @@ def render_report(
         lines += ["![alpha over time](alpha_example.png)", ""]
     for task in results.tasks():
         lines += _task_section(results.for_task(task), task, out_dir, plt, block, reference)
+    lines += loss_section(loss_logs, out_dir, plt)
     results.to_json(out_dir / "results.json")
     path = out_dir / "report.md"
     path.write_text("\n".join(lines) + "\n")

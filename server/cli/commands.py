@@ -1,21 +1,23 @@
 """Server subcommands: ``blendagger up`` (everything, one command) and ``blendagger serve``.
 
-``up`` on first run records scripted demonstrations of the default task with
-``robot_adapters.demos.record_demos``, trains a ``cpu-small`` policy from them in a subprocess
-(``blendagger train``; a few minutes on a laptop CPU), and caches both under ``--var-dir``
-(``var/demos/<task>``, ``var/checkpoints/default-<task>-cpu-small``). Then it starts the policy
-worker as a separate process (``blendagger worker``: torch stays out of the server's process and
-its GIL) and serves the station with the MuJoCo adapter, printing the URL, the staff token and
-an operator link. The control-loop thread asks for SCHED_FIFO priority
-(``--rt-priority``, default 20; refused rights only log a warning) so other processes on the
-machine cannot delay its deadlines. ``serve`` is the server alone (adapter ``fake`` or
-``mujoco``, a worker URL). FastAPI, uvicorn and the adapters are imported inside the handlers.
+Both take one station (``server.cli.station_setup.StationSetup``) from a station file
+(``--station FILE``, see ``examples/stations/``) and flags, or the built-in default (MuJoCo
+Lift); refusals are one line naming the file and key, before anything starts. ``up`` on first
+run records scripted demonstrations of the task with ``robot_adapters.demos.record_demos``,
+trains a ``cpu-small`` policy from them in a subprocess (``blendagger train``; a few minutes on
+a laptop CPU), and caches both under the var dir (``var/demos/<task>``,
+``var/checkpoints/default-<task>-cpu-small``). Then it starts the policy worker as a separate
+process (``blendagger worker``: torch stays out of the server's process and its GIL) and serves
+the station, printing the URL, the staff token and an operator link. The default station's
+control-loop thread asks for SCHED_FIFO priority 20 (``--loop.realtime-priority``; refused
+rights only log a warning). ``serve`` is the server alone. FastAPI, uvicorn and the adapters
+are imported inside the handlers.
 """
 
 from __future__ import annotations
 
-import argparse
 import contextlib
+import dataclasses
 import logging
 import os
 import shutil
@@ -24,81 +26,89 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Final
+from typing import Any
 from urllib.parse import urlparse
+
+from server.cli.serve_args import ServeCommand, UpCommand, parse_station_command
+from server.cli.station_file import StationFileError
+from server.cli.station_setup import StationSetup, StationSetupError
+from server.cli.worker_supervisor import WORKER_NICENESS as WORKER_NICENESS  # noqa: PLC0414 - re-export
+from server.cli.worker_supervisor import (
+    WorkerSupervisor,
+    WorkerSupervisorConfig,
+    WorkerSupervisorError,
+    exit_on_signals,
+    load_or_create_worker_api_key,
+    spawn_worker,
+)
+from server.core.worker_auth import WORKER_API_KEY_ENV
 
 log = logging.getLogger("blendagger")
 
-DEFAULT_TASK = "lift"
-DEFAULT_DEMOS = 20
 WS_MAX_BYTES = 64 * 1024  # the websocket layer cuts anything far above an operator frame
 
 
-def register(sub: Any) -> None:
-    up = sub.add_parser("up", help="start the policy worker, the server and the MuJoCo simulation")
-    _common(up)
-    up.add_argument("--task", default=DEFAULT_TASK, help="task of the default policy (default: lift)")
-    up.add_argument("--demos", type=int, default=DEFAULT_DEMOS, help="scripted demos for the default policy")
-    up.add_argument(
-        "--checkpoint", type=Path, default=None, help="serve this checkpoint instead of the default"
-    )
-    up.add_argument("--worker-port", type=int, default=8765)
-    up.add_argument("--train-steps", type=int, default=None, help="override the preset's training steps")
-    up.set_defaults(handler=_up)
-
-    serve = sub.add_parser("serve", help="start the teleoperation server alone (needs a running worker)")
-    _common(serve)
-    serve.add_argument("--adapter", choices=("fake", "mujoco"), default="mujoco")
-    serve.add_argument("--task", default=DEFAULT_TASK)
-    serve.add_argument("--worker-url", default="ws://127.0.0.1:8765")
-    serve.set_defaults(handler=_serve)
+def up_main(argv: Sequence[str]) -> int:
+    try:
+        command = parse_station_command(UpCommand, argv, "blendagger up")
+    except StationFileError as exc:
+        print(exc, file=sys.stderr)
+        return 2
+    return _up(command)
 
 
-def _common(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--host", default="127.0.0.1")
-    parser.add_argument("--port", type=int, default=8080)
-    parser.add_argument("--var-dir", type=Path, default=Path("var"))
-    parser.add_argument("--mode", default="blendagger", help="arbitration mode at start")
-    parser.add_argument("--station-id", default="station-1")
-    parser.add_argument(
-        "--scene-view",
-        action=argparse.BooleanOptionalAction,
-        default=True,
-        help="serve the 3D view (viser) next to the page",
-    )
-    parser.add_argument("--scene-view-port", type=int, default=8081)
-    parser.add_argument("--worker-api-key", default=os.environ.get("BLENDAGGER_WORKER_API_KEY"))
-    parser.add_argument(
-        "--rt-priority",
-        type=int,
-        default=20,
-        help="SCHED_FIFO priority of the control-loop thread (Linux; 0: normal scheduling). "
-        "Without the right to use it the loop runs normally and a warning is logged.",
-    )
+def serve_main(argv: Sequence[str]) -> int:
+    try:
+        command = parse_station_command(ServeCommand, argv, "blendagger serve")
+    except StationFileError as exc:
+        print(exc, file=sys.stderr)
+        return 2
+    return _serve(command)
 
 
 # ------------------------------------------------------------------------------- up
 
 
-def _up(args: argparse.Namespace) -> int:
+def _up(command: UpCommand) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    var_dir: Path = args.var_dir
-    checkpoint = args.checkpoint or ensure_default_checkpoint(
-        var_dir, args.task, args.demos, args.train_steps
-    )
-    worker_url = f"ws://127.0.0.1:{args.worker_port}"
-    worker = start_worker(checkpoint, args.worker_port, args.worker_api_key, var_dir)
+    setup = command.setup
+    var_dir: Path = setup.server.var_dir
+    if setup.policy != "worker":
+        return _run_server(setup, api_key=None)
+    if command.checkpoint is None and setup.adapter != "mujoco":
+        print(
+            "blendagger up: adapter: the default policy is trained in the MuJoCo simulation; "
+            f"for adapter {setup.adapter!r} give --checkpoint or policy = 'scripted'",
+            file=sys.stderr,
+        )
+        return 2
     try:
-        wait_for_port("127.0.0.1", args.worker_port, timeout_s=120.0, process=worker)
-        log.info("policy worker ready at %s (checkpoint %s)", worker_url, checkpoint)
-        return _run_server(args, adapter_name="mujoco", worker_url=worker_url)
-    finally:
-        worker.terminate()
+        api_key = setup.worker.api_key() or load_or_create_worker_api_key(var_dir)
+    except StationSetupError as exc:
+        print(f"blendagger up: {exc}", file=sys.stderr)
+        return 2
+    task = setup.mujoco.task
+    with exit_on_signals():  # SIGTERM/SIGHUP run the clean-up below; kill -9: the worker's pdeathsig
+        checkpoint = command.checkpoint or ensure_default_checkpoint(
+            var_dir, task, command.demos, command.train_steps
+        )
+        os.environ[WORKER_API_KEY_ENV] = api_key  # the lab's hot-loader and its jobs take it from here
+        worker = WorkerSupervisor(
+            WorkerSupervisorConfig.for_up(
+                checkpoint, command.worker_port, api_key, var_dir, setup.server.checkpoint_roots
+            )
+        )
         try:
-            worker.wait(timeout=10.0)
-        except subprocess.TimeoutExpired:
-            worker.kill()
+            worker.start()
+        except WorkerSupervisorError as exc:
+            print(f"blendagger up: {exc}", file=sys.stderr)
+            return 1
+        try:
+            return _run_server(setup, api_key=api_key)
+        finally:
+            worker.stop()
 
 
 def _blendagger() -> list[str]:
@@ -128,18 +138,18 @@ def ensure_default_checkpoint(var_dir: Path, task: str, n_demos: int, train_step
     command = [
         *_blendagger(),
         "train",
-        "--data",
+        "--data-dirs",
         str(demos),
-        "--out",
+        "--output-dir",
         str(out),
         "--preset",
         "cpu-small",
-        "--threads",
+        "--torch-threads",
         str(max(1, (os.cpu_count() or 2) - 1)),
         "--no-progress",
     ]
     if train_steps is not None:
-        command += ["--steps", str(train_steps)]
+        command += ["--num-steps", str(train_steps)]
     result = subprocess.run(command, capture_output=True, text=True, check=False)
     if result.returncode != 0:
         raise SystemExit(f"training failed ({result.returncode}):\n{result.stderr[-4000:]}")
@@ -197,26 +207,22 @@ def record_demos_with_station(task: str, n_demos: int, out_dir: Path, seed: int 
     return kept
 
 
-WORKER_NICENESS: Final = 5
-
-
 def start_worker(checkpoint: Path, port: int, api_key: str | None, var_dir: Path) -> subprocess.Popen[bytes]:
-    """``blendagger worker`` as a child process; its log goes to ``var/worker.log``.
+    """``blendagger worker`` as a child in its own process group; its log goes to ``var/worker.log``.
 
-    The worker shares this machine's CPUs with the control loop, so it runs at nice 5: under
-    contention the server's threads (the loop, and the recorder and websocket threads whose GIL
-    the loop may wait for) win a core over inference. A cheap default, not a measured cure: on
-    the 2-vCPU development container nice 0 vs 5 made no consistent difference to the loop's
-    rare late ticks, which came from the platform (docs/results/benchmarks.md).
+    The key goes in the child's environment, never on its command line. ``up`` does not call
+    this: it supervises the worker (``server.cli.worker_supervisor``: checks, restarts, ends it).
+    The worker shares this machine's CPUs with the control loop, so it runs at nice
+    ``WORKER_NICENESS`` (5): under contention the server's threads (the loop, and the recorder and
+    websocket threads whose GIL the loop may wait for) win a core over inference. A cheap default,
+    not a measured cure: on the 2-vCPU development container nice 0 vs 5 made no consistent
+    difference to the loop's rare late ticks, which came from the platform
+    (docs/results/benchmarks.md).
     """
-    var_dir.mkdir(parents=True, exist_ok=True)
-    command = [*_blendagger(), "worker", "--checkpoint", str(checkpoint), "--port", str(port)]
-    command += ["--nice", str(WORKER_NICENESS)]
-    env = dict(os.environ)
-    if api_key:
-        env["BLENDAGGER_WORKER_API_KEY"] = api_key
-    logfile = open(var_dir / "worker.log", "ab")  # noqa: SIM115 - inherited by the child
-    return subprocess.Popen(command, stdout=logfile, stderr=subprocess.STDOUT, env=env)
+    config = WorkerSupervisorConfig(
+        checkpoint, port, api_key=api_key, log_path=var_dir / "worker.log", niceness=WORKER_NICENESS
+    )
+    return spawn_worker(config)
 
 
 def wait_for_port(
@@ -237,65 +243,55 @@ def wait_for_port(
 # ------------------------------------------------------------------------------- serve
 
 
-def _serve(args: argparse.Namespace) -> int:
+def _serve(command: ServeCommand) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    url = urlparse(args.worker_url)
-    wait_for_port(url.hostname or "127.0.0.1", url.port or 8765, timeout_s=60.0)
-    return _run_server(args, adapter_name=args.adapter, worker_url=args.worker_url)
+    setup = command.setup
+    try:
+        api_key = setup.worker.api_key() if setup.policy == "worker" else None
+    except StationSetupError as exc:
+        print(f"blendagger serve: {exc}", file=sys.stderr)
+        return 2
+    if setup.policy == "worker" and setup.worker.url is not None:
+        url = urlparse(setup.worker.url)
+        wait_for_port(url.hostname or "127.0.0.1", url.port or 8765, timeout_s=60.0)
+    return _run_server(setup, api_key=api_key)
 
 
-def make_adapter(name: str, task: str) -> Any:
-    match name:
-        case "fake":
-            from robot_adapters.fake import FakeAdapter
-
-            return FakeAdapter()
-        case "mujoco":
-            from robot_adapters.mujoco_sim import MujocoAdapter, MujocoConfig
-
-            return MujocoAdapter(MujocoConfig(task=task))
-    raise SystemExit(f"unknown adapter {name!r}; valid: fake, mujoco")
-
-
-def _run_server(args: argparse.Namespace, adapter_name: str, worker_url: str) -> int:
+def _run_server(setup: StationSetup, api_key: str | None) -> int:
     import uvicorn
 
-    from policy_worker.client import RemotePolicy
+    from server.cli.station_build import build_adapter, build_cameras, build_policy
     from server.lab.app import create_app
     from server.lab.auth import load_or_create_staff_token
     from server.station.loop_types import TickObserver
-    from server.station.settings import LoopConfig, OperatorConfig, ServerSettings, StationConfig
     from server.station.station import Station
 
     # The loop thread shares the GIL with the HTTP threads: ask for it back within 1 ms.
     sys.setswitchinterval(0.001)
-    var_dir: Path = args.var_dir
-    staff_token = load_or_create_staff_token(var_dir)
-    settings = ServerSettings(
-        host=args.host,
-        port=args.port,
-        var_dir=var_dir,
-        staff_token=staff_token,
-        scene_view=args.scene_view,
-        scene_view_port=args.scene_view_port,
-    )
+    settings = setup.server
+    if not settings.staff_token:
+        settings = dataclasses.replace(settings, staff_token=load_or_create_staff_token(settings.var_dir))
 
     def factory(observer: TickObserver) -> Station:
-        policy = RemotePolicy(worker_url, api_key=args.worker_api_key, timeout_s=2.0)
-        config = StationConfig(
-            station_id=args.station_id,
-            mode=args.mode,
-            recorder_dir=var_dir / "episodes",
-            operator=OperatorConfig(default_task=args.task),
-            loop=LoopConfig(realtime_priority=args.rt_priority or None),
-        )
-        return Station(config, make_adapter(adapter_name, args.task), policy, observer=observer)
+        adapter = build_adapter(setup)
+        policy = build_policy(setup, adapter, api_key)
+        cameras = build_cameras(setup, adapter)
+        return Station(setup.station, adapter, policy, observer=observer, cameras=cameras)
 
-    app = create_app(settings, factory, worker_url=worker_url)
-    server = uvicorn.Server(
-        uvicorn.Config(app, host=args.host, port=args.port, ws_max_size=WS_MAX_BYTES, log_level="warning")
+    remote = setup.policy == "worker"
+    app = create_app(
+        settings,
+        factory,
+        worker_url=setup.worker.url if remote else None,
+        worker_api_key=api_key if remote else None,
     )
-    threading.Thread(target=_announce, args=(app, settings, args.station_id), daemon=True).start()
+    server = uvicorn.Server(
+        uvicorn.Config(
+            app, host=settings.host, port=settings.port, ws_max_size=WS_MAX_BYTES, log_level="warning"
+        )
+    )
+    station_id = setup.station.station_id
+    threading.Thread(target=_announce, args=(app, settings, station_id), daemon=True).start()
     with contextlib.suppress(KeyboardInterrupt):
         server.run()
     return 0

@@ -1,85 +1,129 @@
 """``blendagger experiment`` (the simulated study) and ``blendagger analyze`` (the paper's
 analysis metrics, Bayes factors and report from episodes).
 
-Handlers import their heavy dependencies lazily; ``analyze`` never imports torch.
+The flags are the configs' fields (``ExperimentConfig``, ``MetricsConfig``) with their
+docstrings as help. ``experiment`` reads ``--profile`` or ``--config FILE`` first; its values are
+the defaults the other flags override. Handlers import their heavy dependencies lazily;
+``analyze`` never imports torch.
 """
 
 from __future__ import annotations
 
-import argparse
 import sys
-from dataclasses import replace
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Annotated, Literal
 
-if TYPE_CHECKING:
-    from server.experiment.config import ExperimentConfig
+import tyro
 
+from server.analysis.episode_metrics import MetricsConfig
+from server.cli.dataclass_cli import flag_value, parse
+from server.experiment.config import (
+    ABLATION_METHODS,
+    ExperimentConfig,
+    ExperimentConfigError,
+    load_config,
+    methods_from_names,
+    profile,
+)
 
-def register(sub: Any) -> None:
-    """Add ``experiment`` and ``analyze`` to the ``blendagger`` CLI's subparsers."""
-    _register_experiment(sub)
-    parser = sub.add_parser(
-        "analyze",
-        help="compute the paper's analysis metrics and Bayes factors and write a report",
-        description=(
-            "Reads collection and evaluation episodes (and base demonstrations) and writes "
-            "report.md, figures and results.json into --out."
-        ),
-    )
-    parser.add_argument(
-        "--episodes", type=Path, required=True, help="folder of episodes (searched recursively)"
-    )
-    parser.add_argument(
-        "--training",
-        type=Path,
-        action="append",
-        default=[],
-        help="folder of base demonstrations (repeatable)",
-    )
-    parser.add_argument("--out", type=Path, required=True, help="report folder (created)")
-    parser.add_argument(
-        "--joint-key", default="robot0_joint_pos", help="observation key with the joint angles"
-    )
-    parser.add_argument(
-        "--block", choices=("task", "participant"), default="task", help="random effect of the RM-ANOVA BF"
-    )
-    parser.add_argument("--neighbours", type=int, default=10, help="k of the kNN state distance")
-    parser.add_argument(
-        "--results",
-        type=Path,
-        action="append",
-        default=[],
-        help="results.json with more per-episode records to merge, e.g. evaluations (repeatable)",
-    )
-    parser.add_argument(
-        "--reference", default=None, help="method the others are compared with (default blendagger)"
-    )
-    parser.set_defaults(handler=_analyze)
+_FLAT = tyro.conf.arg(name="")
+ProfileName = Literal["smoke", "cpu", "cpu-visual", "paper"]  # server.experiment.config.PROFILE_NAMES
 
 
-def _analyze(args: argparse.Namespace) -> int:
-    from server.analysis.episode_metrics import MetricsConfig
+@dataclass(frozen=True)
+class AnalyzeCommand:
+    """Compute the paper's analysis metrics and Bayes factors and write a report: reads collection
+    and evaluation episodes (and base demonstrations), writes report.md, figures and results.json."""
+
+    episodes: Path
+    """folder of episodes (searched recursively)"""
+    out: Path
+    """report folder (created)"""
+    training: Annotated[tuple[Path, ...], tyro.conf.UseAppendAction] = ()
+    """folder of base demonstrations (repeatable)"""
+    results: Annotated[tuple[Path, ...], tyro.conf.UseAppendAction] = ()
+    """results.json with more per-episode records to merge, e.g. evaluations (repeatable)"""
+    block: Literal["task", "participant"] = "task"
+    """random effect of the RM-ANOVA Bayes factor"""
+    reference: str | None = None
+    """method the others are compared with (None: blendagger)"""
+    metrics: Annotated[MetricsConfig, _FLAT] = field(default_factory=MetricsConfig)
+    """the metrics' settings"""
+
+
+@dataclass(frozen=True)
+class ExperimentCommand:
+    """Run (or resume) the simulated BlenDAgger vs HG-DAgger study: scripted demos -> base policy ->
+    per method R rounds of collection with the simulated operator, IWR fine-tuning from the base
+    checkpoint and autonomous evaluation -> report. Re-running with the same --out resumes."""
+
+    out: Path
+    """experiment folder (resumable)"""
+    profile: ProfileName = "smoke"
+    """sizes: smoke (minutes, CI), cpu (about two hours per task on 2 cores, low-dim), cpu-visual (cpu's
+    sizes on two rendered 84x84 cameras), paper (the paper's, paper-sim on 3 cameras at 128x128)"""
+    config_file: Annotated[Path | None, tyro.conf.arg(name="config")] = None
+    """TOML/JSON experiment config (replaces --profile); the flags below override it"""
+    methods: str = ""
+    """comma-separated methods: arbitration modes, or human_action_targets; 'ablations' adds all
+    (default: blendagger,hg_dagger, or the config file's list); given, it replaces the file's list"""
+    db: str | None = None
+    """database URL (None: sqlite in --out)"""
+    experiment: Annotated[ExperimentConfig, _FLAT] = field(default_factory=lambda: profile("smoke"))
+    """the experiment (its methods and profile are the flags above)"""
+
+
+def parse_experiment(argv: Sequence[str]) -> ExperimentCommand:
+    """The command ``argv`` asks for, its ``experiment`` the config to run.
+
+    Precedence: profile (``--profile``) or file (``--config``) < flags; ``--methods``, when given,
+    replaces the file's method list (that is how ablation lineages are added to a finished run).
+    """
+    config_file = flag_value(argv, "--config")
+    name = flag_value(argv, "--profile") or "smoke"
+    base = load_config(Path(config_file)) if config_file else profile(name)
+    default = ExperimentCommand(out=tyro.MISSING, experiment=base)
+    command = parse(ExperimentCommand, argv, "blendagger experiment", default=default)
+    names: list[str] = []
+    for method in (n.strip() for n in command.methods.split(",") if n.strip()):
+        names.extend(ABLATION_METHODS if method == "ablations" else [method])
+    unique = tuple(dict.fromkeys(names))
+    if not unique:
+        return command
+    return replace(command, experiment=replace(command.experiment, methods=methods_from_names(unique)))
+
+
+def analyze_main(argv: Sequence[str]) -> int:
+    return _analyze(parse(AnalyzeCommand, argv, "blendagger analyze"))
+
+
+def experiment_main(argv: Sequence[str]) -> int:
+    try:
+        command = parse_experiment(argv)
+    except ExperimentConfigError as exc:
+        print(f"blendagger experiment: {exc}", file=sys.stderr)
+        return 2
+    return _experiment(command)
+
+
+def _analyze(command: AnalyzeCommand) -> int:
     from server.analysis.exceptions import AnalysisError
     from server.analysis.pipeline import analyze_folders
-    from server.analysis.state_distance import StateDistanceConfig
 
-    command = (
-        " ".join(["blendagger", *sys.argv[1:]]) if sys.argv[1:2] == ["analyze"] else "blendagger analyze"
-    )
+    args = sys.argv[1:]
+    invoked = " ".join(["blendagger", *args]) if args[:1] == ["analyze"] else "blendagger analyze"
     try:
-        config = MetricsConfig(
-            joint_key=args.joint_key, state=StateDistanceConfig(neighbours=args.neighbours)
-        )
         written = analyze_folders(
-            args.episodes,
-            args.out,
-            args.training,
-            config=config,
-            extra_results=args.results,
-            block=args.block,
-            reference=args.reference,
-            notes={"command": command, "episodes": str(args.episodes)},
+            command.episodes,
+            command.out,
+            command.training,
+            config=command.metrics,
+            extra_results=command.results,
+            block=command.block,
+            reference=command.reference,
+            notes={"command": invoked, "episodes": str(command.episodes)},
         )
     except AnalysisError as exc:
         print(f"analyze: {exc}", file=sys.stderr)
@@ -91,69 +135,15 @@ def _analyze(args: argparse.Namespace) -> int:
     return 0
 
 
-def _register_experiment(sub: Any) -> None:
-    parser = sub.add_parser(
-        "experiment",
-        help="run (or resume) the simulated BlenDAgger vs HG-DAgger study",
-        description=(
-            "scripted demos -> base policy -> per method R rounds of collection with the simulated "
-            "operator, IWR fine-tuning from the base checkpoint and autonomous evaluation -> report. "
-            "Re-running with the same --out resumes where it stopped."
-        ),
-    )
-    parser.add_argument("--profile", choices=("smoke", "cpu", "paper"), default="smoke")
-    parser.add_argument("--config", type=Path, help="TOML/JSON config (overrides --profile)")
-    parser.add_argument("--task", default="lift", help="task name (lift, pick_place_can, door, ...)")
-    parser.add_argument(
-        "--methods",
-        default="",
-        help=(
-            "comma-separated methods: arbitration modes, or human_action_targets; 'ablations' adds "
-            "all (default: blendagger,hg_dagger, or the --config file's list)"
-        ),
-    )
-    parser.add_argument("--out", type=Path, required=True, help="experiment folder (resumable)")
-    parser.add_argument("--db", default=None, help="database URL (default: sqlite in --out)")
-    parser.set_defaults(handler=_experiment)
-
-
-def config_from_args(args: argparse.Namespace) -> ExperimentConfig:
-    """The experiment config the ``experiment`` subcommand's arguments ask for.
-
-    ``--config`` wins over ``--profile``/``--task``; ``--methods``, when given, replaces the
-    file's method list (that is how ablation lineages are added to a finished comparison).
-    """
-    from server.experiment.config import (
-        ABLATION_METHODS,
-        PAPER_METHODS,
-        load_config,
-        methods_from_names,
-        profile,
-    )
-
-    names: list[str] = []
-    for name in (n.strip() for n in args.methods.split(",") if n.strip()):
-        names.extend(ABLATION_METHODS if name == "ablations" else [name])
-    unique = tuple(dict.fromkeys(names))
-    if args.config:
-        config = load_config(args.config)
-        return replace(config, methods=methods_from_names(unique)) if unique else config
-    return profile(args.profile, args.task, unique or PAPER_METHODS)
-
-
-def _experiment(args: argparse.Namespace) -> int:
-    from server.experiment.config import ExperimentConfigError
+def _experiment(command: ExperimentCommand) -> int:
     from server.experiment.runner import ExperimentError, ExperimentRunner
 
-    try:
-        config = config_from_args(args)
-    except ExperimentConfigError as exc:
-        print(f"experiment: {exc}", file=sys.stderr)
-        return 2
-    out: Path = args.out
-    database_url = args.db or f"sqlite:///{(out / 'experiment.db').resolve()}"
-    command = " ".join(["blendagger", *sys.argv[1:]])
-    runner = ExperimentRunner(config, out, database_url=database_url, progress=print, command=command)
+    out = command.out
+    database_url = command.db or f"sqlite:///{(out / 'experiment.db').resolve()}"
+    invoked = " ".join(["blendagger", *sys.argv[1:]])
+    runner = ExperimentRunner(
+        command.experiment, out, database_url=database_url, progress=print, command=invoked
+    )
     try:
         report = runner.run()
     except (ExperimentError, ExperimentConfigError) as exc:

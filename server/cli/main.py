@@ -1,56 +1,110 @@
-"""The ``blendagger`` console script.
+"""The ``blendagger`` console script: a thin dispatcher over the subcommands.
 
-Each package contributes its subcommands through a ``register(subparsers)`` function in its
-``cli`` module; those modules import heavy dependencies (torch, robosuite, FastAPI) only inside
-the command handlers, so ``blendagger --help`` stays fast and torch-free.
+Each subcommand's flags are its config dataclasses (tyro, see ``server.cli.dataclass_cli``);
+the dispatcher only maps the first word to a handler ``(argv) -> exit code``. It is hand-written
+rather than tyro's own subcommand union for two reasons: ``blendagger --help`` must stay fast
+and torch-free, and building every subcommand's parser up front would import every config
+(``worker``'s ``WorkerConfig`` lives beside torch); and ``serve``/``up``/``train``/
+``experiment`` read a file or preset first whose values become their flags' defaults, which
+needs each subcommand to build its own parser after that. Each package contributes its
+subcommands as handler functions in its ``cli`` module (:data:`SUBCOMMANDS` names them), imported
+only when their subcommand runs.
 """
 
 from __future__ import annotations
 
-import argparse
 import importlib
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import Final
 
 import server
 
-# Modules that add subcommands; a module that does not exist yet is skipped.
-_REGISTRARS = (
-    "server.cli.commands",  # up, serve, ...
-    "policy_worker.cli",  # worker, train, ...
-    "robot_adapters.cli",  # demos, ...
-    "server.cli.experiment",  # experiment, analyze
-)
+Handler = Callable[[Sequence[str]], int]
+
+# name -> (one-line summary, "module:function" handling ``argv`` after the name). Modules are
+# imported only when their subcommand runs, so ``blendagger --help`` imports none of them.
+SUBCOMMANDS: Final[dict[str, tuple[str, str]]] = {
+    "up": (
+        "start the policy worker, the server and the station (default: MuJoCo Lift)",
+        "server.cli.commands:up_main",
+    ),
+    "serve": (
+        "start the teleoperation server alone (a running worker, or the scripted expert)",
+        "server.cli.commands:serve_main",
+    ),
+    "worker": (
+        "serve a policy checkpoint over websocket + msgpack (openpi-compatible arrays)",
+        "policy_worker.cli:worker_main",
+    ),
+    "train": (
+        "train a diffusion policy, or IWR fine-tune one from --base-checkpoint (torchrun for DDP)",
+        "policy_worker.cli:train_main",
+    ),
+    "stations": (
+        "check a station file against its robot: connect, print one observation and the fence, move nothing",
+        "server.cli.stations:stations_main",
+    ),
+    "demos": (
+        "record scripted-expert demonstrations (lift, pick_place_can, door, cupboard_stowing)",
+        "robot_adapters.cli:demos_main",
+    ),
+    "experiment": (
+        "run (or resume) the simulated BlenDAgger vs HG-DAgger study",
+        "server.cli.experiment:experiment_main",
+    ),
+    "analyze": (
+        "the paper's analysis metrics and Bayes factors on recorded episodes, as a report",
+        "server.cli.experiment:analyze_main",
+    ),
+    "version": ("print the version", ""),
+}
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="blendagger",
-        description="BlenDAgger: blended shared-control teleoperation and DAgger fine-tuning.",
-    )
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    version = sub.add_parser("version", help="print the version")
-    version.set_defaults(handler=lambda _args: print(f"blendagger {server.__version__}") or 0)
-    for name in _REGISTRARS:
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as exc:
-            if exc.name == name:
-                continue
-            raise
-        module.register(sub)
-    return parser
+def version_main(_argv: Sequence[str]) -> int:
+    print(f"blendagger {server.__version__}")
+    return 0
+
+
+def handler(name: str) -> Handler:
+    """The function that runs subcommand ``name`` (imports its module)."""
+    if name == "version":
+        return version_main
+    module, _, function = SUBCOMMANDS[name][1].partition(":")
+    found: Handler = getattr(importlib.import_module(module), function)
+    return found
+
+
+def usage() -> str:
+    width = max(len(name) for name in SUBCOMMANDS)
+    lines = [
+        "usage: blendagger COMMAND [FLAGS]   (blendagger COMMAND --help lists a command's flags)",
+        "",
+        "BlenDAgger: blended shared-control teleoperation and DAgger fine-tuning.",
+        "",
+        "commands:",
+    ]
+    lines += [f"  {name.ljust(width)}  {summary}" for name, (summary, _) in SUBCOMMANDS.items()]
+    return "\n".join(lines)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    handler = getattr(args, "handler", None)
-    if handler is None:
-        parser.print_help()
+    """Run ``blendagger ARGV``; returns the exit code (2 for a usage error)."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    if not args or args[0] in ("-h", "--help"):
+        print(usage())
         return 0
-    result = handler(args)
-    return int(result or 0)
+    name, rest = args[0], args[1:]
+    if name not in SUBCOMMANDS:
+        print(f"blendagger: unknown command {name!r}; valid: {', '.join(SUBCOMMANDS)}", file=sys.stderr)
+        return 2
+    try:
+        return int(handler(name)(rest) or 0)
+    except SystemExit as exc:  # tyro's --help (0) and usage errors (2)
+        if exc.code is None or isinstance(exc.code, int):
+            return int(exc.code or 0)
+        print(exc.code, file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -135,9 +135,13 @@ class DofGroups:
     """
 
     names: tuple[str, ...] = ("xy", "z", "rot")
+    """Name of each DoF group."""
     indices: tuple[tuple[int, ...], ...] = ((0, 1), (2,), (3, 4, 5))
+    """Action indices of each group (every index but the gripper in exactly one)."""
     action_dim: int = 7
+    """Length of the action vector."""
     gripper_index: int | None = 6
+    """Action index of the gripper, never blended (None: no gripper)."""
     # Derived: the group of each action index (-1 for the gripper) and a zero action.
     group_of: npt.NDArray[np.int64] = field(init=False, repr=False, compare=False)
     zeros: FloatArray = field(init=False, repr=False, compare=False)
@@ -181,7 +185,9 @@ class ArbitrationConfig:
     ema_lambda: float = 0.5  # weight of the previous alpha
     deadzone: float = 0.02  # group norm at or below which human input counts as zero
     groups: DofGroups = field(default_factory=DofGroups)
+    """The DoF groups alpha is computed for."""
     training_target: TrainingTarget = TrainingTarget.BLENDED
+    """Action recorded as the training target: blended, or human (an ablation)."""
 
     def __post_init__(self) -> None:
         if not math.isfinite(self.beta) or self.beta <= 0:

@@ -9,39 +9,73 @@ An episode is one append-only file ``<episode_id>.episode`` of length-prefixed r
     record := u32 little-endian payload length | u32 CRC32 of payload | payload (msgpack)
 
 The first record is the header, then blocks of ticks (column arrays, openpi ndarray layout),
-then, if the episode ended cleanly, a footer. A crash can only cut the file inside the last
+then, if the episode ended cleanly, a footer. Version 2 adds camera frames: the header's
+``camera_keys`` are observations stored as one JPEG per tick in the blocks
+(``server.core.episode_images``) and read back decoded; version 1 files (no camera keys) are
+read as before. A crash can only cut the file inside the last
 record: the reader stops at the first short or corrupt record and reports the episode as
 interrupted, keeping every block before it. Writers flush a block at least every second (the
 caller decides when; ``EpisodeWriter.due`` tells it), so a ``kill -9`` loses under a second.
-Nothing ever rewrites earlier bytes of a file.
+Nothing ever rewrites earlier bytes of a file. A failed write (a full disk, an I/O error) is cut
+back to the last good record before the writer raises (``server.core.episode_records``); the
+unwritten ticks stay pending, so a later ``flush`` writes them after the last good record.
+Headers are checked before a file is created (``server.core.episode_validation``).
 """
 
 from __future__ import annotations
 
+import contextlib
 import enum
 import os
-import struct
 import zlib
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Final
 
-import numpy as np
 import numpy.typing as npt
 
-from server.core.protocol import packb, unpackb
+from server.core.episode_columns import COLUMN_NAMES, concatenate_blocks, stack_ticks, validate_tick
+from server.core.episode_images import JPEG_QUALITY, validate_camera_keys
+from server.core.episode_records import MAX_RECORD_BYTES as _MAX_RECORD_BYTES
+from server.core.episode_records import RECORD_HEAD as _RECORD_HEAD
+from server.core.episode_records import RecordFile, encode_record
+from server.core.episode_validation import (
+    EpisodeFormatError,
+    validate_episode_id,
+    validate_metadata,
+    validate_reason,
+    validate_seed,
+    validate_text,
+)
+from server.core.protocol import unpackb
 
-FORMAT_VERSION: Final = 1
+__all__ = [
+    "COLUMN_NAMES",
+    "EPISODE_SUFFIX",
+    "FORMAT_VERSION",
+    "JPEG_QUALITY",
+    "READABLE_VERSIONS",
+    "Episode",
+    "EpisodeFooter",
+    "EpisodeFormatError",
+    "EpisodeHeader",
+    "EpisodeSource",
+    "EpisodeWriter",
+    "TickRecord",
+    "append_footer",
+    "iter_episodes",
+    "read_episode",
+    "read_header_footer",
+    "validate_footer",
+    "validate_header",
+]
+
+FORMAT_VERSION: Final = 2  # 2: camera frames as JPEG in the tick blocks
+READABLE_VERSIONS: Final = (1, 2)
 EPISODE_SUFFIX: Final = ".episode"
-_RECORD_HEAD: Final = struct.Struct("<II")
-_MAX_RECORD_BYTES: Final = 256 * 1024 * 1024
 
 Array = npt.NDArray[Any]
-
-
-class EpisodeFormatError(ValueError):
-    """An episode file or tick that does not follow the format."""
 
 
 class EpisodeSource(enum.Enum):
@@ -66,6 +100,8 @@ class EpisodeHeader:
     created_unix_s: float = 0.0
     metadata: dict[str, Any] = field(default_factory=dict)  # msgpack-able extras
     format_version: int = FORMAT_VERSION
+    camera_keys: tuple[str, ...] = ()  # observation keys recorded as camera frames (JPEG)
+    image_quality: int = JPEG_QUALITY  # JPEG quality of the camera frames, in [1, 100]
 
 
 @dataclass(frozen=True)
@@ -102,36 +138,9 @@ class TickRecord:
     holding: bool = False
     overrun: bool = False
     lateness_s: float = 0.0
-
-
-_VECTOR_FIELDS: Final = (
-    "human_action",
-    "policy_action",
-    "blended_action",
-    "executed_action",
-    "training_target",
-)
-_GROUP_FIELDS: Final = ("similarity", "magnitude", "alpha_target", "alpha", "intervening")
-_SCALAR_FIELDS: Final = (
-    "tick",
-    "t_monotonic_s",
-    "t_wall_s",
-    "human_present",
-    "policy_available",
-    "confidence",
-    "holding",
-    "overrun",
-    "lateness_s",
-)
-_DTYPES: Final[dict[str, type]] = {
-    "tick": np.int64,
-    "human_present": np.bool_,
-    "policy_available": np.bool_,
-    "holding": np.bool_,
-    "overrun": np.bool_,
-    "intervening": np.bool_,
-}
-COLUMN_NAMES: Final = (*_SCALAR_FIELDS, *_VECTOR_FIELDS, *_GROUP_FIELDS)
+    # per camera key of the header: the frame's index on its camera and its age when used [s]
+    image_frame_index: Mapping[str, int] = field(default_factory=dict)
+    image_age_s: Mapping[str, float] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -144,6 +153,8 @@ class Episode:
     footer: EpisodeFooter | None  # None: the episode was cut (crash) and never closed
     path: Path | None = None
     truncated_bytes: int = 0  # bytes after the last good record (a torn write)
+    image_frame_index: dict[str, Array] = field(default_factory=dict)  # camera key -> (T,) int64
+    image_age_s: dict[str, Array] = field(default_factory=dict)  # camera key -> (T,) seconds
 
     @property
     def n_ticks(self) -> int:
@@ -160,17 +171,37 @@ class Episode:
         return flags
 
 
-def _encode_record(payload: dict[str, Any]) -> bytes:
-    body = packb(payload)
-    return _RECORD_HEAD.pack(len(body), zlib.crc32(body)) + body
+def validate_header(header: EpisodeHeader) -> None:
+    """Raise :class:`EpisodeFormatError` for a header the format cannot (or must not) hold."""
+    validate_episode_id(header.episode_id)
+    validate_seed(header.seed)
+    validate_text(header.task, "task", 200)
+    validate_text(header.mode, "mode", 64)
+    validate_metadata(header.metadata)
+    if header.format_version not in READABLE_VERSIONS:
+        raise EpisodeFormatError(f"format_version {header.format_version!r}; valid: {READABLE_VERSIONS}")
+    if header.camera_keys and header.format_version < 2:
+        raise EpisodeFormatError("camera_keys need format_version 2")
+    validate_camera_keys(header.camera_keys, header.observation_shapes, header.image_quality)
+
+
+def validate_footer(footer: EpisodeFooter) -> None:
+    validate_reason(footer.reason)
+    validate_metadata(footer.metadata, "footer metadata")
 
 
 class EpisodeWriter:
-    """Appends one episode. Not thread-safe: one owner (a recorder thread) calls it."""
+    """Appends one episode. Not thread-safe: one owner (a recorder thread) calls it.
+
+    Every write is whole or cut back (``RecordWriteError``, an ``OSError``): after a failed
+    ``flush`` the ticks stay pending and the next ``flush`` retries them.
+    """
 
     def __init__(self, path: Path, header: EpisodeHeader, flush_interval_s: float = 1.0) -> None:
         if path.suffix != EPISODE_SUFFIX:
             raise EpisodeFormatError(f"episode files end in {EPISODE_SUFFIX}: {path}")
+        validate_header(header)
+        record = encode_record({"kind": "header", **_header_to_wire(header)})
         if path.exists():
             raise EpisodeFormatError(f"refusing to overwrite an existing episode: {path}")
         self.path = path
@@ -181,17 +212,34 @@ class EpisodeWriter:
         self._closed = False
         self._last_flush_s: float | None = None
         path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(path, "xb")  # noqa: SIM115 - owned until close()
-        self._write(_encode_record({"kind": "header", **_header_to_wire(header)}))
+        self._file = RecordFile(path)
+        try:
+            self._file.append(record)
+        except BaseException:
+            self._file.close_and_remove_if_empty()  # nothing was recorded: leave no empty file
+            raise
 
     @property
     def n_ticks(self) -> int:
+        """Ticks appended, written or pending."""
         return self._n_ticks + len(self._pending)
+
+    @property
+    def n_ticks_on_disk(self) -> int:
+        """Ticks in complete, fsynced records."""
+        return self._n_ticks
+
+    @property
+    def n_pending(self) -> int:
+        return len(self._pending)
 
     def append(self, tick: TickRecord) -> None:
         if self._closed:
             raise EpisodeFormatError("episode already closed")
-        _validate_tick(tick, self.header)
+        header = self.header
+        validate_tick(
+            tick, header.action_dim, header.observation_shapes, len(header.group_names), header.camera_keys
+        )
         self._pending.append(tick)
 
     def due(self, now_s: float) -> bool:
@@ -203,37 +251,55 @@ class EpisodeWriter:
         return now_s - self._last_flush_s >= self.flush_interval_s
 
     def flush(self, now_s: float | None = None) -> None:
-        """Write the pending ticks as one block and fsync."""
+        """Write the pending ticks as one block (fsynced); on failure they stay pending."""
         if self._pending:
-            self._write(_encode_record({"kind": "ticks", **_stack_ticks(self._pending)}))
+            block = stack_ticks(self._pending, self.header.camera_keys, self.header.image_quality)
+            self._file.append(encode_record({"kind": "ticks", **block}))
             self._n_ticks += len(self._pending)
             self._pending = []
-        self._file.flush()
-        os.fsync(self._file.fileno())
         if now_s is not None:
             self._last_flush_s = now_s
 
     def close(self, footer: EpisodeFooter) -> None:
+        """Flush, append the footer and close; on failure the writer stays open for a retry."""
         if self._closed:
             return
+        validate_footer(footer)
         self.flush()
-        wire = {k: v for k, v in footer.__dict__.items()}
-        wire["n_ticks"] = self._n_ticks
-        self._write(_encode_record({"kind": "footer", **wire}))
-        self._file.flush()
-        os.fsync(self._file.fileno())
+        self._file.append(encode_record({"kind": "footer", **_footer_to_wire(footer, self._n_ticks)}))
         self._file.close()
         self._closed = True
 
     def abandon(self) -> None:
         """Flush what is there and close without a footer (the episode reads as interrupted)."""
         if not self._closed:
-            self.flush()
-            self._file.close()
-            self._closed = True
+            try:
+                self.flush()
+            finally:
+                self._file.close()
+                self._closed = True
 
-    def _write(self, data: bytes) -> None:
-        self._file.write(data)
+    def fail(self, footer: EpisodeFooter) -> int:
+        """Close after a failure, keeping what can be kept; never raises. Returns the ticks on disk.
+
+        Tries to flush the pending ticks, then to append ``footer`` (its reason says why); the
+        file always ends at its last good record.
+        """
+        if self._closed:
+            return self._n_ticks
+        self._closed = True
+        try:
+            try:
+                self.flush()
+            except Exception:  # the pending ticks cannot be written: keep what is on disk
+                self._pending = []
+            with contextlib.suppress(Exception):
+                wire = _footer_to_wire(footer, self._n_ticks)
+                self._file.append(encode_record({"kind": "footer", **wire}))
+        finally:
+            with contextlib.suppress(Exception):
+                self._file.close()
+        return self._n_ticks
 
 
 def append_footer(path: Path, footer: EpisodeFooter) -> Episode:
@@ -242,19 +308,22 @@ def append_footer(path: Path, footer: EpisodeFooter) -> Episode:
     if episode.footer is not None:
         raise EpisodeFormatError(f"episode already has a footer: {path}")
     good_bytes = path.stat().st_size - episode.truncated_bytes
-    wire = dict(footer.__dict__)
-    wire["n_ticks"] = episode.n_ticks
+    wire = _footer_to_wire(footer, episode.n_ticks)
     with open(path, "r+b") as file:
         file.truncate(good_bytes)
         file.seek(good_bytes)
-        file.write(_encode_record({"kind": "footer", **wire}))
+        file.write(encode_record({"kind": "footer", **wire}))
         file.flush()
         os.fsync(file.fileno())
     return read_episode(path)
 
 
-def read_episode(path: Path) -> Episode:
-    """Read an episode, tolerating a torn final record."""
+def read_episode(path: Path, images: bool = True) -> Episode:
+    """Read an episode, tolerating a torn final record.
+
+    ``images=False`` skips decoding camera frames: their keys are left out of ``observation``
+    (their frame indices and ages are still read).
+    """
     data = path.read_bytes()
     header: EpisodeHeader | None = None
     footer: EpisodeFooter | None = None
@@ -283,8 +352,24 @@ def read_episode(path: Path) -> Episode:
         offset = start + length
     if header is None:
         raise EpisodeFormatError(f"{path}: no readable header")
-    columns, observation = _concatenate(blocks, header)
-    return Episode(header, columns, observation, footer, path, truncated_bytes=len(data) - offset)
+    columns, observation, frame_index, ages = concatenate_blocks(
+        blocks,
+        header.action_dim,
+        header.observation_shapes,
+        len(header.group_names),
+        header.camera_keys,
+        decode_images=images,
+    )
+    return Episode(
+        header,
+        columns,
+        observation,
+        footer,
+        path,
+        truncated_bytes=len(data) - offset,
+        image_frame_index=frame_index,
+        image_age_s=ages,
+    )
 
 
 def read_header_footer(path: Path) -> tuple[EpisodeHeader, EpisodeFooter | None]:
@@ -326,10 +411,16 @@ def read_header_footer(path: Path) -> tuple[EpisodeHeader, EpisodeFooter | None]
     return header, footer
 
 
-def iter_episodes(directory: Path) -> Iterator[Episode]:
-    """Every episode under ``directory`` (recursively), in path order."""
+def iter_episodes(directory: Path, images: bool = True) -> Iterator[Episode]:
+    """Every episode under ``directory`` (recursively), in path order (``images``: see read_episode)."""
     for path in sorted(directory.rglob(f"*{EPISODE_SUFFIX}")):
-        yield read_episode(path)
+        yield read_episode(path, images)
+
+
+def _footer_to_wire(footer: EpisodeFooter, n_ticks: int) -> dict[str, Any]:
+    wire = dict(footer.__dict__)
+    wire["n_ticks"] = n_ticks
+    return wire
 
 
 def _header_to_wire(header: EpisodeHeader) -> dict[str, Any]:
@@ -337,64 +428,21 @@ def _header_to_wire(header: EpisodeHeader) -> dict[str, Any]:
     wire["source"] = header.source.value
     wire["group_names"] = list(header.group_names)
     wire["observation_shapes"] = {k: list(v) for k, v in header.observation_shapes.items()}
+    wire["camera_keys"] = list(header.camera_keys)
     return wire
 
 
 def _header_from_wire(wire: dict[str, Any]) -> EpisodeHeader:
     try:
         version = wire.get("format_version")
-        if version != FORMAT_VERSION:
-            raise EpisodeFormatError(f"episode format {version}; this reader knows {FORMAT_VERSION}")
+        if version not in READABLE_VERSIONS:
+            raise EpisodeFormatError(f"episode format {version}; this reader knows {READABLE_VERSIONS}")
         wire["source"] = EpisodeSource(wire["source"])
         wire["group_names"] = tuple(wire["group_names"])
         wire["observation_shapes"] = {k: tuple(v) for k, v in wire["observation_shapes"].items()}
-        return EpisodeHeader(**wire)
+        wire["camera_keys"] = tuple(wire.get("camera_keys", ()))
+        header = EpisodeHeader(**wire)
+        validate_camera_keys(header.camera_keys, header.observation_shapes, header.image_quality)
+        return header
     except (KeyError, TypeError, ValueError) as exc:
         raise EpisodeFormatError(f"bad episode header: {exc}") from exc
-
-
-def _validate_tick(tick: TickRecord, header: EpisodeHeader) -> None:
-    a, g = header.action_dim, len(header.group_names)
-    for name in _VECTOR_FIELDS:
-        value = np.asarray(getattr(tick, name))
-        if value.shape != (a,) or not np.isfinite(value).all():
-            raise EpisodeFormatError(f"tick {tick.tick}: {name} must be finite with shape ({a},)")
-    for name in _GROUP_FIELDS:
-        if np.asarray(getattr(tick, name)).shape != (g,):
-            raise EpisodeFormatError(f"tick {tick.tick}: {name} must have shape ({g},)")
-    if set(tick.observation) != set(header.observation_shapes):
-        raise EpisodeFormatError(
-            f"tick {tick.tick}: observation keys {sorted(tick.observation)} "
-            f"!= header {sorted(header.observation_shapes)}"
-        )
-    for key, shape in header.observation_shapes.items():
-        if np.shape(tick.observation[key]) != shape:
-            raise EpisodeFormatError(f"tick {tick.tick}: observation {key!r} is not {shape}")
-
-
-def _stack_ticks(ticks: list[TickRecord]) -> dict[str, Any]:
-    block: dict[str, Any] = {}
-    for name in COLUMN_NAMES:
-        dtype = _DTYPES.get(name, np.float64)
-        block[name] = np.asarray([getattr(t, name) for t in ticks], dtype=dtype)
-    block["observation"] = {
-        key: np.stack([np.asarray(t.observation[key]) for t in ticks]) for key in ticks[0].observation
-    }
-    return block
-
-
-def _concatenate(
-    blocks: list[dict[str, Any]], header: EpisodeHeader
-) -> tuple[dict[str, Array], dict[str, Array]]:
-    a, g = header.action_dim, len(header.group_names)
-    empty_shape = {name: (0, a) for name in _VECTOR_FIELDS} | {name: (0, g) for name in _GROUP_FIELDS}
-    columns: dict[str, Array] = {}
-    for name in COLUMN_NAMES:
-        parts = [np.asarray(b[name]) for b in blocks]
-        dtype = _DTYPES.get(name, np.float64)
-        columns[name] = np.concatenate(parts) if parts else np.zeros(empty_shape.get(name, (0,)), dtype)
-    observation: dict[str, Array] = {}
-    for key, shape in header.observation_shapes.items():
-        parts = [np.asarray(b["observation"][key]) for b in blocks]
-        observation[key] = np.concatenate(parts) if parts else np.zeros((0, *shape))
-    return columns, observation

@@ -11,8 +11,14 @@ refused, as are NaN/inf in float fields and arrays. Operator-facing messages (``
 ``OperatorCommand``, ``StateSnapshot``) use plain float lists so a browser needs no ndarray codec.
 
 Decoding never trusts the peer: a frame over the size limit, bytes that are not msgpack, a
-missing or unknown type, a field of the wrong type, or a non-finite number raise a subclass of
-``ProtocolError``; the caller answers with an ``ErrorMessage`` and keeps the connection open.
+missing or unknown type, a field of the wrong type, an integer outside int64, or a non-finite
+number raise a subclass of ``ProtocolError``; the caller answers with an ``ErrorMessage`` and
+keeps the connection open. Array headers are checked before anything is allocated
+(``server.core.msgpack_arrays``), and :func:`decode` turns any other exception raised while
+decoding (a numpy or msgpack corner case nobody foresaw) into ``MalformedFrame``: a peer can
+never make decoding raise anything but a ``ProtocolError``. Error messages quote the peer's
+values shortened. The array codec and the error tree (``server.core.protocol_errors``) are
+re-exported here: import everything from this module.
 """
 
 from __future__ import annotations
@@ -26,43 +32,72 @@ import typing
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Final, TypeVar, Union
 
-import msgpack
 import numpy as np
-import numpy.typing as npt
+
+from server.core.msgpack_arrays import (
+    DEFAULT_MAX_FRAME_BYTES,
+    Array,
+    pack_array,
+    packb,
+    unpack_array,
+    unpackb,
+)
+from server.core.protocol_errors import (
+    FrameTooLarge,
+    InvalidField,
+    MalformedFrame,
+    ProtocolError,
+    UnknownMessageType,
+    VersionMismatch,
+    quote,
+)
+
+__all__ = [  # the array codec and the error tree live in their own modules and are re-exported here
+    "DEFAULT_MAX_FRAME_BYTES",
+    "MAX_ERROR_MESSAGE_CHARS",
+    "MESSAGE_FROM_TYPE",
+    "MESSAGE_TYPES",
+    "OPERATOR_MAX_FRAME_BYTES",
+    "PROTOCOL_VERSION",
+    "Ack",
+    "Array",
+    "ConfidenceReply",
+    "ConfidenceRequest",
+    "ErrorCode",
+    "ErrorMessage",
+    "FrameTooLarge",
+    "InferReply",
+    "InferRequest",
+    "InvalidField",
+    "LoadRequest",
+    "MalformedFrame",
+    "Message",
+    "OperatorAction",
+    "OperatorCommand",
+    "OperatorInput",
+    "ProtocolError",
+    "ResetRequest",
+    "ServerMetadata",
+    "StateSnapshot",
+    "UnknownMessageType",
+    "VersionMismatch",
+    "decode",
+    "decode_as",
+    "decode_payload",
+    "encode",
+    "error_from_exception",
+    "from_fields",
+    "pack_array",
+    "packb",
+    "unpack_array",
+    "unpackb",
+]
 
 PROTOCOL_VERSION: Final = 1
-DEFAULT_MAX_FRAME_BYTES: Final = 16 * 1024 * 1024  # policy traffic (images) fits easily
 OPERATOR_MAX_FRAME_BYTES: Final = 4 * 1024  # an operator frame is ~100 bytes
-_REFUSED_DTYPE_KINDS: Final = ("V", "O", "c")
-_MAX_ARRAY_ELEMENTS: Final = 64 * 1024 * 1024
-
-Array = npt.NDArray[Any]
-
-
-class ProtocolError(ValueError):
-    """Base of every error raised while encoding or decoding a frame."""
-
-    code: ClassVar[str] = "protocol_error"
-
-
-class FrameTooLarge(ProtocolError):
-    code = "frame_too_large"
-
-
-class MalformedFrame(ProtocolError):
-    code = "malformed_frame"
-
-
-class UnknownMessageType(ProtocolError):
-    code = "unknown_message_type"
-
-
-class VersionMismatch(ProtocolError):
-    code = "version_mismatch"
-
-
-class InvalidField(ProtocolError):
-    code = "invalid_field"
+_INT64_MIN: Final = -(2**63)
+_INT64_MAX: Final = 2**63 - 1
+MAX_ERROR_MESSAGE_CHARS: Final = 300  # an ErrorMessage never echoes a large frame back
 
 
 class ErrorCode(enum.Enum):
@@ -245,6 +280,9 @@ class StateSnapshot(Message):
     deadman_tripped: bool = False  # the controller's input went stale: treated as no input
     episode_id: str = ""
     episode_tick: int = 0
+    recorder_error: str = ""  # why recording is failing or failed ("" while it works): a banner
+    camera_error: str = ""  # why cameras are stale or failed ("" while all are fresh): a banner
+    stale_cameras: tuple[str, ...] = ()  # names of the stale cameras (the robot holds in an episode)
 
 
 @dataclass(frozen=True)
@@ -278,73 +316,11 @@ M = TypeVar("M", bound=Message)
 
 
 def error_from_exception(exc: ProtocolError, request_id: int = -1) -> ErrorMessage:
-    """The ``ErrorMessage`` that answers a refused frame."""
-    return ErrorMessage(code=ErrorCode(exc.code), message=str(exc), request_id=request_id)
-
-
-# ------------------------------------------------------------------------ array encoding
-
-
-def pack_array(obj: object) -> object:
-    """msgpack ``default`` hook in openpi's layout."""
-    if isinstance(obj, (np.ndarray, np.generic)) and obj.dtype.kind in _REFUSED_DTYPE_KINDS:
-        raise InvalidField(f"unsupported dtype {obj.dtype}")
-    if isinstance(obj, np.ndarray):
-        return {
-            b"__ndarray__": True,
-            b"data": np.ascontiguousarray(obj).tobytes(),
-            b"dtype": obj.dtype.str,
-            b"shape": obj.shape,
-        }
-    if isinstance(obj, np.generic):
-        return {b"__npgeneric__": True, b"data": obj.item(), b"dtype": obj.dtype.str}
-    raise InvalidField(f"cannot encode {type(obj).__name__}")
-
-
-def unpack_array(obj: dict[Any, Any]) -> object:
-    """msgpack ``object_hook`` in openpi's layout, validating what the peer sent."""
-    if b"__ndarray__" in obj:
-        try:
-            dtype = np.dtype(obj[b"dtype"])
-            shape = tuple(int(s) for s in obj[b"shape"])
-            data = obj[b"data"]
-        except (KeyError, TypeError, ValueError) as exc:
-            raise MalformedFrame(f"bad ndarray header: {exc}") from exc
-        if dtype.kind in _REFUSED_DTYPE_KINDS:
-            raise InvalidField(f"unsupported dtype {dtype}")
-        if any(s < 0 for s in shape) or math.prod(shape) > _MAX_ARRAY_ELEMENTS:
-            raise InvalidField(f"bad array shape {shape}")
-        if not isinstance(data, bytes) or len(data) != math.prod(shape) * dtype.itemsize:
-            raise MalformedFrame(f"ndarray data does not match shape {shape} and dtype {dtype}")
-        return np.frombuffer(data, dtype=dtype).reshape(shape)
-    if b"__npgeneric__" in obj:
-        try:
-            return np.dtype(obj[b"dtype"]).type(obj[b"data"])
-        except (KeyError, TypeError, ValueError) as exc:
-            raise MalformedFrame(f"bad numpy scalar: {exc}") from exc
-    return obj
-
-
-def packb(obj: object) -> bytes:
-    """msgpack with openpi-layout arrays (for payloads outside the typed messages)."""
-    out: bytes = msgpack.packb(obj, default=pack_array, use_bin_type=True)
-    return out
-
-
-def unpackb(data: bytes, max_bytes: int = DEFAULT_MAX_FRAME_BYTES) -> object:
-    if len(data) > max_bytes:
-        raise FrameTooLarge(f"frame of {len(data)} bytes exceeds the limit of {max_bytes}")
-    try:
-        return msgpack.unpackb(
-            data,
-            object_hook=unpack_array,
-            raw=False,
-            strict_map_key=False,
-        )
-    except ProtocolError:
-        raise
-    except (msgpack.ExtraData, msgpack.FormatError, msgpack.StackError, ValueError, TypeError) as exc:
-        raise MalformedFrame(f"not a msgpack frame: {exc}") from exc
+    """The ``ErrorMessage`` that answers a refused frame (message cut to ``MAX_ERROR_MESSAGE_CHARS``)."""
+    text = str(exc)
+    if len(text) > MAX_ERROR_MESSAGE_CHARS:
+        text = text[: MAX_ERROR_MESSAGE_CHARS - 3] + "..."
+    return ErrorMessage(code=ErrorCode(exc.code), message=text, request_id=request_id)
 
 
 # ------------------------------------------------------------------------ message codec
@@ -359,19 +335,30 @@ def encode(message: Message) -> bytes:
 
 
 def decode(data: bytes, max_bytes: int = DEFAULT_MAX_FRAME_BYTES) -> Message:
-    """Decode and validate one frame into its message. Raises a ``ProtocolError``."""
-    payload = unpackb(data, max_bytes)
-    if not isinstance(payload, dict):
-        raise MalformedFrame(f"a frame must be a map, got {type(payload).__name__}")
-    version = payload.get("v")
-    if version != PROTOCOL_VERSION:
-        raise VersionMismatch(f"protocol version {version!r}; this side speaks {PROTOCOL_VERSION}")
-    kind = payload.get("type")
-    cls = MESSAGE_FROM_TYPE.get(kind) if isinstance(kind, str) else None
-    if cls is None:
-        valid = ", ".join(sorted(MESSAGE_FROM_TYPE))
-        raise UnknownMessageType(f"unknown message type {kind!r}; valid: {valid}")
-    return from_fields(cls, payload)
+    """Decode and validate one frame into its message. Raises a ``ProtocolError``, nothing else."""
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise MalformedFrame(f"a frame is bytes, got {type(data).__name__}")
+    return decode_payload(unpackb(data if isinstance(data, bytes) else bytes(data), max_bytes))
+
+
+def decode_payload(payload: object) -> Message:
+    """The message of an already unpacked frame (``unpackb``'s result). Raises a ``ProtocolError``."""
+    try:
+        if not isinstance(payload, dict):
+            raise MalformedFrame(f"a frame must be a map, got {type(payload).__name__}")
+        version = payload.get("v")
+        if type(version) is not int or version != PROTOCOL_VERSION:
+            raise VersionMismatch(f"protocol version {quote(version)}; this side speaks {PROTOCOL_VERSION}")
+        kind = payload.get("type")
+        cls = MESSAGE_FROM_TYPE.get(kind) if isinstance(kind, str) else None
+        if cls is None:
+            valid = ", ".join(sorted(MESSAGE_FROM_TYPE))
+            raise UnknownMessageType(f"unknown message type {quote(kind)}; valid: {valid}")
+        return from_fields(cls, payload)
+    except ProtocolError:
+        raise
+    except Exception as exc:  # the contract: a peer never makes decoding raise anything else
+        raise MalformedFrame(f"undecodable frame: {type(exc).__name__}: {quote(str(exc))}") from None
 
 
 def decode_as(cls: type[M], data: bytes, max_bytes: int = DEFAULT_MAX_FRAME_BYTES) -> M:
@@ -409,8 +396,8 @@ def from_fields(cls: type[M], payload: dict[Any, Any]) -> M:
         return cls(**kwargs)
     except ProtocolError:
         raise
-    except (TypeError, ValueError) as exc:
-        raise InvalidField(f"{cls.TYPE}: {exc}") from exc
+    except Exception as exc:
+        raise InvalidField(f"{cls.TYPE}: {type(exc).__name__}: {quote(str(exc))}") from None
 
 
 def _to_wire(value: object) -> object:
@@ -448,6 +435,8 @@ def _from_wire(hint: Any, value: object, where: str) -> object:  # noqa: PLR0911
     if hint is int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise InvalidField(f"{where} must be an integer")
+        if not _INT64_MIN <= value <= _INT64_MAX:
+            raise InvalidField(f"{where} = {value} is outside int64")
         return value
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -463,9 +452,9 @@ def _from_wire(hint: Any, value: object, where: str) -> object:  # noqa: PLR0911
     if isinstance(hint, type) and issubclass(hint, enum.Enum):
         try:
             return hint(value)
-        except ValueError:
+        except (TypeError, ValueError):
             valid = ", ".join(str(m.value) for m in hint)
-            raise InvalidField(f"{where} = {value!r} is not one of: {valid}") from None
+            raise InvalidField(f"{where} = {quote(value)} is not one of: {valid}") from None
     if hint is Array or origin is np.ndarray:
         if not isinstance(value, np.ndarray):
             raise InvalidField(f"{where} must be an array")
@@ -484,7 +473,7 @@ def _from_wire(hint: Any, value: object, where: str) -> object:  # noqa: PLR0911
             raise InvalidField(f"{where} must be a map")
         key_hint, value_hint = args
         return {
-            _from_wire(key_hint, k, where): _from_wire(value_hint, v, f"{where}[{k!r}]")
+            _from_wire(key_hint, k, where): _from_wire(value_hint, v, f"{where}[{quote(k)}]")
             for k, v in value.items()
         }
     raise InvalidField(f"{where}: unsupported field type {hint}")  # pragma: no cover

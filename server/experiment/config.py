@@ -1,4 +1,10 @@
-"""Experiment configuration (frozen, validated) and the three profiles: smoke, cpu, paper."""
+"""Experiment configuration (frozen, validated) and the profiles: smoke, cpu, cpu-visual, paper.
+
+``cameras`` are the simulation's rendered cameras: the demonstrations record them, and the
+simulated stations of collection and evaluation render the cameras the checkpoint reads
+(``server.experiment.sim_station``). A visual preset needs cameras and a low-dim one refuses
+them, so images are never recorded for nothing nor missing.
+"""
 
 from __future__ import annotations
 
@@ -8,7 +14,14 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any, Final
 
+from policy_worker.config import PRESETS
 from server.core.arbitration import MODE_FROM_NAME, TrainingTarget
+
+PROFILE_NAMES: Final = ("smoke", "cpu", "cpu-visual", "paper")
+CPU_CAMERAS: Final = ("agentview", "robot0_eye_in_hand")  # one external, one wrist
+# The paper's simulation: two external cameras and one wrist camera at 128x128 (RoboCasa's left
+# and right agent views there; robosuite's agentview and top-down birdview exist in every task).
+PAPER_CAMERAS: Final = ("agentview", "birdview", "robot0_eye_in_hand")
 
 
 class ExperimentConfigError(ValueError):
@@ -20,8 +33,11 @@ class MethodSpec:
     """One data lineage: an arbitration mode and the training target it records."""
 
     name: str
+    """Name of the lineage in reports and folders."""
     mode: str
+    """Arbitration mode of its collection episodes."""
     training_target: str = TrainingTarget.BLENDED.value
+    """Action recorded as the training target: blended or human."""
 
     def __post_init__(self) -> None:
         if self.mode not in MODE_FROM_NAME:
@@ -46,22 +62,40 @@ class ExperimentConfig:
     """Everything one experiment needs. Sizes follow the paper under the ``paper`` profile."""
 
     task: str
+    """Task name (lift, pick_place_can, door, cupboard_stowing)."""
     methods: tuple[MethodSpec, ...]
+    """The lineages compared (blendagger experiment --methods sets them by name)."""
     rounds: int
+    """DAgger rounds per method."""
     episodes_per_round: int
+    """Collection episodes per round."""
     eval_rollouts: int
+    """Autonomous evaluation rollouts per checkpoint."""
     n_demos: int
+    """Scripted base demonstrations."""
     training_seeds: tuple[int, ...] = (0,)
+    """Seeds of the base training and fine-tuning runs (one lineage each)."""
     operator_preset: str = "expert"
+    """Simulated operator's profile."""
     policy_preset: str = "cpu-small"
+    """Policy preset (policy_worker.config.PRESETS)."""
     base_train_steps: int = 2000
+    """Gradient steps of the base policy."""
     finetune_steps: int | None = None  # None: the preset's fine-tune epochs
     max_episode_ticks: int | None = None  # None: the task's own horizon (lift 300 ... cupboard 1200)
     eval_workers: int = 2
+    """Evaluation processes run in parallel."""
     dr_setting: str = "sim"
+    """D_R of IWR: sim (demos + autonomous segments) or real (demos only)."""
     seed: int = 0
+    """Base of the seed plan (demos, collection and evaluation starts)."""
     batch_size: int | None = None  # None: the preset's
+    cameras: tuple[str, ...] = ()
+    """Rendered cameras recorded with every episode (needs a visual policy_preset); () = low-dim."""
+    camera_size_px: int = 84
+    """Height and width of the rendered camera images [px]."""
     profile: str = "custom"
+    """Profile the sizes came from (smoke, cpu, cpu-visual, paper; custom otherwise)."""
 
     def __post_init__(self) -> None:
         if not self.methods:
@@ -85,11 +119,42 @@ class ExperimentConfig:
             raise ExperimentConfigError("training_seeds must name at least one seed")
         if self.dr_setting not in ("sim", "real"):
             raise ExperimentConfigError("dr_setting must be 'sim' or 'real'")
+        self._check_cameras()
+
+    def _check_cameras(self) -> None:
+        chosen = PRESETS.get(self.policy_preset)
+        if chosen is None:
+            valid = ", ".join(PRESETS)
+            raise ExperimentConfigError(f"unknown policy_preset {self.policy_preset!r}; valid: {valid}")
+        visual = chosen.model.image_keys != ()
+        if visual and not self.cameras:
+            raise ExperimentConfigError(
+                f"policy_preset {self.policy_preset!r} reads camera images: set cameras "
+                f"(e.g. --cameras {' '.join(CPU_CAMERAS)})"
+            )
+        if self.cameras and not visual:
+            raise ExperimentConfigError(
+                f"policy_preset {self.policy_preset!r} is low-dim and would ignore cameras "
+                f"{list(self.cameras)}: use a visual preset (cpu-visual, paper-sim, paper-real) or no cameras"
+            )
+        if len(set(self.cameras)) != len(self.cameras) or any(not c or "/" in c for c in self.cameras):
+            raise ExperimentConfigError(f"cameras must be distinct camera names, got {list(self.cameras)}")
+        if self.camera_size_px < 8:
+            raise ExperimentConfigError(f"camera_size_px must be >= 8, got {self.camera_size_px}")
+        crop = chosen.model.crop_hw
+        if self.cameras and crop is not None and self.camera_size_px < max(crop):
+            raise ExperimentConfigError(
+                f"policy_preset {self.policy_preset!r} crops {crop[0]}x{crop[1]} images: camera_size_px "
+                f"must be >= {max(crop)}, got {self.camera_size_px}"
+            )
 
     def to_json(self) -> dict[str, Any]:
         data = asdict(self)
         data["methods"] = [asdict(m) for m in self.methods]
         data["training_seeds"] = list(self.training_seeds)
+        data["cameras"] = list(self.cameras)
+        if not self.cameras:  # as written before cameras existed, so those experiments resume
+            del data["cameras"], data["camera_size_px"]
         return data
 
     @staticmethod
@@ -99,6 +164,7 @@ class ExperimentConfig:
             MethodSpec(**m) if isinstance(m, dict) else method_from_name(str(m)) for m in data["methods"]
         )
         data["training_seeds"] = tuple(data.get("training_seeds", (0,)))
+        data["cameras"] = tuple(data.get("cameras", ()))
         try:
             return ExperimentConfig(**data)
         except TypeError as exc:
@@ -126,8 +192,11 @@ def profile(name: str, task: str = "lift", methods: tuple[str, ...] = PAPER_METH
     """The named profile for ``task``.
 
     * ``smoke``: the whole pipeline on tiny settings (a few minutes; run in CI).
-    * ``cpu``: meaningful results on a 2-core machine in about two hours per task.
-    * ``paper``: the paper's sizes (50 demos, 5 rounds, 10 episodes, 100 rollouts, 3 seeds).
+    * ``cpu``: meaningful results on a 2-core machine in about two hours per task (low-dim).
+    * ``cpu-visual``: the ``cpu`` sizes with the ``cpu-visual`` policy on two rendered 84x84
+      cameras (agentview, wrist); rendering makes it several times slower than ``cpu``.
+    * ``paper``: the paper's sizes (50 demos, 5 rounds, 10 episodes, 100 rollouts, 3 seeds) and
+      its simulation policy: ``paper-sim`` on two external and one wrist camera at 128x128.
     """
     match name:
         case "smoke":
@@ -158,6 +227,14 @@ def profile(name: str, task: str = "lift", methods: tuple[str, ...] = PAPER_METH
                 eval_workers=2,
                 profile="cpu",
             )
+        case "cpu-visual":
+            return replace(
+                profile("cpu", task, methods),
+                policy_preset="cpu-visual",
+                cameras=CPU_CAMERAS,
+                camera_size_px=84,
+                profile="cpu-visual",
+            )
         case "paper":
             return ExperimentConfig(
                 task=task,
@@ -170,24 +247,28 @@ def profile(name: str, task: str = "lift", methods: tuple[str, ...] = PAPER_METH
                 base_train_steps=50_000,
                 finetune_steps=None,
                 eval_workers=8,
+                policy_preset="paper-sim",
+                cameras=PAPER_CAMERAS,
+                camera_size_px=128,
                 profile="paper",
             )
-    raise ExperimentConfigError(f"unknown profile {name!r}; valid: smoke, cpu, paper")
+    raise ExperimentConfigError(f"unknown profile {name!r}; valid: {', '.join(PROFILE_NAMES)}")
 
 
 def load_config(path: Path) -> ExperimentConfig:
     """A TOML or JSON file: either a full config, or ``profile = "cpu"`` plus overrides."""
     text = path.read_text()
     data: dict[str, Any] = tomllib.loads(text) if path.suffix == ".toml" else json.loads(text)
-    if data.get("profile") in ("smoke", "cpu", "paper"):
+    if data.get("profile") in PROFILE_NAMES:
         base = profile(str(data.pop("profile")), str(data.pop("task", "lift")))
         if "methods" in data:
             methods = data["methods"]
             data["methods"] = tuple(
                 MethodSpec(**m) if isinstance(m, dict) else method_from_name(str(m)) for m in methods
             )
-        if "training_seeds" in data:
-            data["training_seeds"] = tuple(data["training_seeds"])
+        for key in ("training_seeds", "cameras"):
+            if key in data:
+                data[key] = tuple(data[key])
         try:
             return replace(base, **data)
         except TypeError as exc:

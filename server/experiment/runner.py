@@ -30,6 +30,7 @@ from functools import partial
 from pathlib import Path
 from typing import Any
 
+from policy_worker.progress import ProgressCallback, TrainingProgress
 from server.experiment.config import ExperimentConfig, ExperimentConfigError, MethodSpec, SeedPlan
 from server.experiment.paths import Paths
 from server.experiment.records import record_experiment
@@ -149,11 +150,20 @@ class ExperimentRunner:
 
     def _record_demos(self) -> dict[str, Any]:
         from robot_adapters.demos import record_demos
+        from server.experiment.sim_station import SimCameras, mujoco_config
 
         cfg = self.config
         existing = sorted(self.paths.demos.glob("*.episode")) if self.paths.demos.exists() else []
         if len(existing) < cfg.n_demos:
-            record_demos(cfg.task, cfg.n_demos, self.paths.demos, seed=self.seeds.demo_seeds(1)[0])
+            seed = self.seeds.demo_seeds(1)[0]
+            cameras = SimCameras(cfg.cameras, cfg.camera_size_px, cfg.camera_size_px)  # () for low-dim
+            record_demos(
+                cfg.task,
+                cfg.n_demos,
+                self.paths.demos,
+                seed=seed,
+                config=mujoco_config(cfg.task, cameras, seed),
+            )
         paths = sorted(self.paths.demos.glob("*.episode"))
         if len(paths) < cfg.n_demos:
             raise ExperimentError(f"recorded {len(paths)} demos, wanted {cfg.n_demos}")
@@ -176,8 +186,20 @@ class ExperimentRunner:
             torch_threads=1,  # 2 threads on a shared 2-core CPU run ~10x slower
             **self._train_kwargs(),
         )
-        checkpoint = train_policy(config)
+        checkpoint = train_policy(config, self._training_progress("base/train"))
         return {"checkpoint": str(checkpoint), "checkpoint_id": _checkpoint_id(checkpoint)}
+
+    def _training_progress(self, label: str) -> ProgressCallback:
+        """Says one line per tenth of a training run (step, loss, samples/s)."""
+        said = [0]
+
+        def on_progress(progress: TrainingProgress) -> None:
+            tenth = progress.step * 10 // progress.total_steps
+            if tenth > said[0]:
+                said[0] = tenth
+                self.say(f"{label}: {progress.describe()}")
+
+        return on_progress
 
     def _evaluate_into(
         self, checkpoint: Path, out: Path, prefix: str, metadata: dict[str, Any]
@@ -243,6 +265,7 @@ class ExperimentRunner:
             seed=seed,
             resume=True,
             torch_threads=1,  # 2 threads on a shared 2-core CPU run ~10x slower
+            on_progress=self._training_progress(f"{method.name}/round_{round_index}/seed_{seed}"),
             **self._train_kwargs(),
         )
         return {
@@ -270,6 +293,7 @@ class ExperimentRunner:
             self.paths.root / "methods",
             self.paths.root / "report",
             training=(self.paths.demos, self.paths.base_evaluation),  # demos: training states
+            checkpoints=(self.paths.base_checkpoint,),  # its loss curve; the others are under methods/
             notes={"command": self.command, "profile": self.config.profile, "task": self.config.task},
         )
         ledger.record("report", {"result": str(written.report), "seconds": 0})

@@ -4,17 +4,69 @@ loop, chunk broker, arbitration, recorder) stepped as fast as possible on a simu
 ``LoopConfig(realtime=False)`` and ``BrokerConfig(synchronous=True)`` make a run a pure
 function of its seeds; the clock advances one control period per tick, so operator timing
 (reaction delay, the deadman) is in simulated time, however fast the machine is.
+
+Cameras: the station renders exactly the cameras the checkpoint reads. A policy trained on
+``<camera>_image`` keys of (H, W, 3) gets a MuJoCo adapter rendering those cameras at H x W in
+the same step as the physics (so a run stays deterministic), and every episode records them.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 from server.core.arbitration import ArbitrationConfig, TrainingTarget
 from server.core.episode_format import EPISODE_SUFFIX, read_header_footer
 from server.station.settings import BrokerConfig, LoopConfig, StationConfig
+
+IMAGE_SUFFIX: Final = "_image"  # robot_adapters.mujoco_sim names a rendered camera's key so
+
+
+class SimCameraError(ValueError):
+    """A checkpoint reads images the simulation cannot render as recorded."""
+
+
+@dataclass(frozen=True)
+class SimCameras:
+    """Rendered cameras of a simulated station: names and one image size [px]."""
+
+    names: tuple[str, ...] = ()
+    height_px: int = 84
+    width_px: int = 84
+
+    @staticmethod
+    def for_observations(shapes: Mapping[str, tuple[int, ...]]) -> SimCameras:
+        """The cameras whose ``<name>_image`` (H, W, 3) keys ``shapes`` holds (a policy's spec)."""
+        images = {k: tuple(v) for k, v in shapes.items() if len(v) == 3 and v[2] == 3}
+        if not images:
+            return SimCameras()
+        names = []
+        for key in sorted(images):
+            if not key.endswith(IMAGE_SUFFIX) or key == IMAGE_SUFFIX:
+                raise SimCameraError(f"image key {key!r} is not a rendered camera's (<camera>{IMAGE_SUFFIX})")
+            names.append(key.removesuffix(IMAGE_SUFFIX))
+        sizes = {shape[:2] for shape in images.values()}
+        if len(sizes) != 1:
+            raise SimCameraError(
+                f"the simulation renders every camera at one size; the policy reads {images}"
+            )
+        ((height, width),) = sizes
+        return SimCameras(tuple(names), int(height), int(width))
+
+
+def mujoco_config(task: str, cameras: SimCameras, seed: int = 0) -> Any:
+    """The ``MujocoConfig`` of ``task`` rendering ``cameras`` (none: no renderer at all)."""
+    from robot_adapters.mujoco_sim import MujocoConfig
+
+    return MujocoConfig(
+        task=task,
+        seed=seed,
+        cameras=cameras.names,
+        camera_height_px=cameras.height_px,
+        camera_width_px=cameras.width_px,
+    )
 
 
 @dataclass
@@ -51,16 +103,18 @@ def make_station(
     seed: int,
     clock: SimClock,
 ) -> Any:
-    """A started ``Station`` with the MuJoCo adapter and the in-process diffusion policy."""
+    """A started ``Station`` with the MuJoCo adapter (rendering the cameras the checkpoint
+    reads) and the in-process diffusion policy."""
     import torch
 
     from policy_worker.local_policy import LocalDiffusionPolicy
-    from robot_adapters.mujoco_sim import MujocoAdapter, MujocoConfig
+    from robot_adapters.mujoco_sim import MujocoAdapter
     from server.station.station import Station
 
     torch.set_num_threads(1)  # batch-1 inference; more threads only contend on a shared CPU
     policy = LocalDiffusionPolicy.from_checkpoint(checkpoint, seed=seed)
-    adapter = MujocoAdapter(MujocoConfig(task=task))
+    cameras = SimCameras.for_observations(policy.spec.observation_shapes)
+    adapter = MujocoAdapter(mujoco_config(task, cameras))
     config = station_config(mode, training_target, recorder_dir)
     station = Station(config, adapter, policy, clock=clock)
     station.start()

@@ -3,10 +3,13 @@
 ``create_app(settings, station_factory)`` builds the app; its lifespan creates everything and
 keeps it on ``app.state`` (no module globals): ``metrics`` (:class:`~server.station.metrics.LoopMetrics`),
 ``lab`` and ``auth`` (the lab services of ``server.lab.context``, when present), ``station`` (started
-here, closed on shutdown) and ``scene_view`` (``server.lab.scene_view``, when enabled). Routers:
-``server.lab.api.station`` (health, metrics, station control), ``server.lab.api.operator_ws``, then
-``server.lab.api.LAB_ROUTERS`` (the lab's REST API). The operator page
-(``web_client/static``) is mounted at ``/`` last.
+here, closed on shutdown), ``scene_view`` (``server.lab.arm_scene``, when enabled) and
+``camera_stream`` (``server.lab.camera_stream``, when the station has cameras). Routers:
+``server.lab.api.station`` (health, metrics, station control), ``server.lab.api.operator_ws``,
+``server.lab.api.cameras`` (the page's camera views), then
+``server.lab.api.LAB_ROUTERS`` (the lab's REST API). The exception handlers of
+``server.lab.api.errors`` answer validation and database errors with a 4xx and a reason. The
+operator page (``web_client/static``) is mounted at ``/`` last.
 """
 
 from __future__ import annotations
@@ -23,6 +26,8 @@ from typing import Any
 from fastapi import FastAPI
 from fastapi.staticfiles import StaticFiles
 
+from server.lab.api.errors import install_error_handlers
+from server.lab.camera_stream import CameraJpegEncoder
 from server.station.loop_types import TickObserver
 from server.station.metrics import LoopMetrics
 from server.station.recorder import EpisodeEvent
@@ -32,8 +37,13 @@ from server.station.station import Station
 log = logging.getLogger(__name__)
 
 StationFactory = Callable[[TickObserver], Station]
-_OWN_ROUTERS = ("server.lab.api.station", "server.lab.api.operator_ws")
-_NOT_ROUTERS = ("server.lab.api.deps", "server.lab.api.schemas")
+_OWN_ROUTERS = ("server.lab.api.station", "server.lab.api.operator_ws", "server.lab.api.cameras")
+_NOT_ROUTERS = (
+    "server.lab.api.deps",
+    "server.lab.api.schemas",
+    "server.lab.api.validation",
+    "server.lab.api.errors",
+)
 
 
 def static_dir(settings: ServerSettings) -> Path:
@@ -59,7 +69,9 @@ def _routers() -> list[Any]:
     return routers
 
 
-def _open_lab(settings: ServerSettings, station_id: str, worker_url: str | None) -> Any:
+def _open_lab(
+    settings: ServerSettings, station_id: str, worker_url: str | None, worker_api_key: str | None
+) -> Any:
     try:
         from server.lab.context import LabConfig, LabContext
     except ModuleNotFoundError as exc:  # the lab services are optional for a bare station
@@ -70,26 +82,27 @@ def _open_lab(settings: ServerSettings, station_id: str, worker_url: str | None)
         staff_token=settings.staff_token,
         station_id=station_id,
         worker_url=worker_url,
+        worker_api_key=worker_api_key or "",
+        checkpoint_roots=settings.checkpoint_roots,
     )
     return LabContext.open(config)
 
 
 def _start_scene_view(settings: ServerSettings, station: Station) -> Any:
-    try:
-        from server.lab.scene_view import SceneView, SceneViewConfig, adapter_source
-    except ModuleNotFoundError:
+    """The simulator's scene or the real arm (``server.lab.arm_scene``); None if nothing to draw."""
+    from server.lab.arm_scene import start_scene_view
+    from server.lab.scene_view import SceneViewConfig
+
+    return start_scene_view(station, SceneViewConfig(host=settings.host, port=settings.scene_view_port))
+
+
+def _start_camera_stream(station: Station) -> CameraJpegEncoder | None:
+    """The page's camera views (``/ws/cameras``), encoded on their own thread; None without cameras."""
+    if station.cameras is None:
         return None
-    view = SceneView.for_adapter(
-        station.adapter, SceneViewConfig(host=settings.host, port=settings.scene_view_port)
-    )
-    if view is None:
-        return None
-    try:
-        view.start(source=adapter_source(station.adapter, station.snapshot))
-    except Exception as exc:  # the 3D view is a convenience: the station runs without it
-        log.warning("3D scene view did not start: %s", exc)
-        return None
-    return view
+    encoder = CameraJpegEncoder(station.cameras)
+    encoder.start()
+    return encoder
 
 
 def create_app(
@@ -98,15 +111,22 @@ def create_app(
     *,
     auth: Any = None,
     worker_url: str | None = None,
+    worker_api_key: str | None = None,
 ) -> FastAPI:
-    """The app. ``auth`` (an object with ``verify_staff``/``verify_operator``) overrides the lab's."""
+    """The app. ``auth`` (an object with ``verify_staff``/``verify_operator``) overrides the lab's;
+    ``worker_api_key`` is what the lab's hot-loader sends the worker at ``worker_url``."""
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         metrics = LoopMetrics()
         app.state.metrics = metrics
         station = station_factory(metrics)
-        lab = _open_lab(settings, station.config.station_id, worker_url) if auth is None else None
+        metrics.watch_recorder(station.recorder.health)
+        lab = (
+            _open_lab(settings, station.config.station_id, worker_url, worker_api_key)
+            if auth is None
+            else None
+        )
         app.state.lab = lab
         app.state.auth = auth if auth is not None else (lab.auth if lab is not None else None)
         listener = getattr(lab, "on_episode_event", None)
@@ -116,6 +136,7 @@ def create_app(
         station.start()
         app.state.station = station
         app.state.scene_view = _start_scene_view(settings, station) if settings.scene_view else None
+        app.state.camera_stream = _start_camera_stream(station)
         app.state.ready = True
         try:
             yield
@@ -124,6 +145,8 @@ def create_app(
             app.state.station = None
             if app.state.scene_view is not None:
                 app.state.scene_view.close()
+            if app.state.camera_stream is not None:
+                app.state.camera_stream.close()
             station.close()
             if lab is not None:
                 lab.close()
@@ -133,6 +156,7 @@ def create_app(
         summary="Blended shared-control teleoperation and DAgger data collection",
         lifespan=lifespan,
     )
+    install_error_handlers(app)
     for router in _routers():
         app.include_router(router)
     static = static_dir(settings)

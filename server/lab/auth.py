@@ -7,14 +7,24 @@ staff endpoints (403), and a request without a valid token gets 401.
 
 The staff token comes from ``BLENDAGGER_STAFF_TOKEN`` or is generated once and kept in
 ``<var_dir>/staff_token`` (mode 0600), so ``blendagger up`` can print it.
+
+Open connections are checked continuously, so the service keeps an in-memory index of the
+operator sessions it has issued or verified (expiry, revocation): :meth:`AuthService.operator_session_state`
+answers without a database query, :meth:`AuthService.revoke` updates it and calls the listeners
+registered with :meth:`AuthService.watch_operator_session` before it returns, and
+:meth:`AuthService.refresh_operator_session` re-reads one row (a revocation written by another
+process sharing the database).
 """
 
 from __future__ import annotations
 
+import enum
 import hashlib
 import hmac
+import logging
 import os
 import secrets
+import threading
 import uuid
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -26,6 +36,8 @@ from fastapi import HTTPException, Request, status
 from sqlalchemy import select
 
 from server.lab.db import Database, LabError, NotFound, OperatorSession, utc_now
+
+log = logging.getLogger(__name__)
 
 STAFF_TOKEN_ENV: Final = "BLENDAGGER_STAFF_TOKEN"
 STAFF_TOKEN_FILE: Final = "staff_token"
@@ -55,6 +67,24 @@ class OperatorIdentity:
     label: str
     station: str
     expires_at: datetime
+
+
+class SessionState(enum.Enum):
+    """Whether an operator session still allows control; the value is the reason when not."""
+
+    ACTIVE = "active"
+    REVOKED = "revoked"
+    EXPIRED = "expired"
+    UNKNOWN = "unknown"  # never issued or verified by this service, or deleted
+
+
+SessionListener = Callable[[str, SessionState], None]  # (session id, why it ended)
+
+
+@dataclass(frozen=True)
+class _SessionEntry:
+    expires_at: datetime
+    revoked: bool
 
 
 def token_digest(token: str) -> str:
@@ -97,6 +127,9 @@ class AuthService:
         self._staff_digests = tuple(token_digest(t) for t in tokens)
         self._db = db
         self._clock = clock
+        self._lock = threading.Lock()
+        self._sessions: dict[str, _SessionEntry] = {}
+        self._listeners: dict[str, list[SessionListener]] = {}
 
     def verify_staff(self, token: str) -> bool:
         digest = token_digest(token)
@@ -124,6 +157,7 @@ class AuthService:
                     created_at=self._clock(),
                 )
             )
+        self._remember(session_id, expires_at, revoked=False)
         return OperatorSessionToken(session_id, token, station, label, expires_at, f"/?token={token}")
 
     def verify_operator(self, token: str) -> OperatorIdentity | None:
@@ -135,19 +169,78 @@ class AuthService:
             ).first()
             if row is None or not hmac.compare_digest(row.token_sha256, digest):
                 return None
+            self._remember(row.id, row.expires_at, revoked=row.revoked_at is not None)
             if row.revoked_at is not None or row.expires_at <= self._clock():
                 return None
             return OperatorIdentity(row.id, row.label, row.station, row.expires_at)
 
     def revoke(self, session_id: str) -> OperatorSession:
-        """Revoke a session now (idempotent); raises :class:`NotFound` for an unknown id."""
+        """Revoke a session now (idempotent); raises :class:`NotFound` for an unknown id.
+
+        Before it returns, the index says revoked and every watcher of the session was told."""
         with self._db.transaction() as session:
             row = session.get(OperatorSession, session_id)
             if row is None:
                 raise NotFound(f"no operator session with id {session_id!r}")
             if row.revoked_at is None:
                 row.revoked_at = self._clock()
-            return row
+        self._remember(row.id, row.expires_at, revoked=True)
+        return row
+
+    def operator_session_state(self, session_id: str) -> SessionState:
+        """Whether the session allows control now, from the in-memory index (no database query)."""
+        with self._lock:
+            entry = self._sessions.get(session_id)
+        if entry is None:
+            return SessionState.UNKNOWN
+        if entry.revoked:
+            return SessionState.REVOKED
+        return SessionState.ACTIVE if entry.expires_at > self._clock() else SessionState.EXPIRED
+
+    def refresh_operator_session(self, session_id: str) -> SessionState:
+        """Re-read the session's row (one indexed query), update the index, then its state.
+
+        Catches revocations written by another process; a deleted row counts as revoked."""
+        with self._db.session() as session:
+            row = session.get(OperatorSession, session_id)
+            if row is None:
+                with self._lock:
+                    known = self._sessions.get(session_id)
+                if known is not None:
+                    self._remember(session_id, known.expires_at, revoked=True)
+            else:
+                self._remember(row.id, row.expires_at, revoked=row.revoked_at is not None)
+        return self.operator_session_state(session_id)
+
+    def watch_operator_session(self, session_id: str, listener: SessionListener) -> Callable[[], None]:
+        """Call ``listener(session_id, SessionState.REVOKED)`` when the session is revoked, on the
+        revoking thread. Returns the function that stops watching. Expiry is not announced: poll
+        :meth:`operator_session_state`."""
+        with self._lock:
+            self._listeners.setdefault(session_id, []).append(listener)
+
+        def unwatch() -> None:
+            with self._lock:
+                listeners = self._listeners.get(session_id, [])
+                if listener in listeners:
+                    listeners.remove(listener)
+                if not listeners:
+                    self._listeners.pop(session_id, None)
+
+        return unwatch
+
+    def _remember(self, session_id: str, expires_at: datetime, *, revoked: bool) -> None:
+        with self._lock:
+            was = self._sessions.get(session_id)
+            was_revoked = was is not None and was.revoked  # revocation is final
+            self._sessions[session_id] = _SessionEntry(expires_at, revoked or was_revoked)
+            newly_revoked = revoked and not was_revoked
+            listeners = list(self._listeners.get(session_id, ())) if newly_revoked else []
+        for listener in listeners:
+            try:
+                listener(session_id, SessionState.REVOKED)
+            except Exception:  # one broken watcher must not keep the others from hearing it
+                log.exception("operator session listener failed for %s", session_id)
 
     def is_active(self, row: OperatorSession) -> bool:
         return row.revoked_at is None and row.expires_at > self._clock()

@@ -19,6 +19,7 @@ from typing import Any, Final, Protocol
 from sqlalchemy import select
 
 from server.core.episode_format import EpisodeFormatError, read_episode
+from server.core.episode_validation import MAX_REASON_CHARS
 from server.lab.auth import AuthService, load_or_create_staff_token
 from server.lab.db import (
     Database,
@@ -69,6 +70,9 @@ class LabConfig:
     job_timeout_s: float = 6 * 3600.0
     job_idle_priority: bool = True  # SCHED_IDLE for job subprocesses (else nice 10), see server.lab.jobs
     max_concurrent_jobs: int = 1
+    # Where checkpoints may be (server.lab.checkpoint_roots); () = var_dir/checkpoints (``up``'s
+    # default policy, fine-tune outputs) and var_dir/experiments (``blendagger experiment --out``).
+    checkpoint_roots: tuple[Path, ...] = ()
 
     def __post_init__(self) -> None:
         for name in ("fine_tune_target", "evaluate_target"):
@@ -79,6 +83,8 @@ class LabConfig:
             raise ValueError("worker_timeout_s and job_timeout_s must be positive")
         if self.max_concurrent_jobs < 1:
             raise ValueError("max_concurrent_jobs must be >= 1")
+        if not all(isinstance(root, Path) for root in self.checkpoint_roots):
+            raise ValueError("checkpoint_roots must be a tuple of pathlib.Path")
 
     @property
     def episodes_dir(self) -> Path:
@@ -91,6 +97,16 @@ class LabConfig:
     @property
     def checkpoints_dir(self) -> Path:
         return self.var_dir / "checkpoints"
+
+    @property
+    def experiments_dir(self) -> Path:
+        return self.var_dir / "experiments"
+
+    @property
+    def checkpoint_root_dirs(self) -> tuple[Path, ...]:
+        """The checkpoint roots, absolute; relative checkpoint paths resolve against the first."""
+        roots = self.checkpoint_roots or (self.checkpoints_dir, self.experiments_dir)
+        return tuple(root.resolve() for root in roots)
 
     @property
     def evaluations_dir(self) -> Path:
@@ -188,10 +204,12 @@ class LabContext:
 
 
 def record_episode_event(db: Database, event: Any) -> None:
-    """Apply a station ``EpisodeEvent`` (kind "started", "stopped" or "interrupted") to the index.
+    """Apply a station ``EpisodeEvent`` (kind "started", "stopped", "interrupted" or "failed").
 
-    Runs on the recorder thread. Rows the REST API already closed keep their status; an episode
-    the index does not know (started by an operator, or recovered after a crash) is added.
+    Runs on the indexer thread. Rows the REST API already closed keep their status, except that a
+    "failed" event (the recorder failed the episode) marks any row but a discarded one failed,
+    with the reason and the ticks the file really holds; an episode the index does not know
+    (started by an operator, or recovered after a crash) is added.
     """
     kind = str(getattr(event, "kind", ""))
     episode_id = str(event.episode_id)
@@ -209,6 +227,13 @@ def record_episode_event(db: Database, event: Any) -> None:
             session.add(row)
         row.path = row.path or path
         if kind == "started":
+            return
+        if kind == "failed":
+            row.n_ticks = int(getattr(event, "n_ticks", 0))  # what the file holds, not what was sent
+            if row.status != EpisodeStatus.DISCARDED:
+                row.status = EpisodeStatus.FAILED
+                row.end_reason = str(getattr(event, "reason", "") or "recorder failed")[:MAX_REASON_CHARS]
+            row.ended_at = row.ended_at or utc_now()
             return
         row.n_ticks = max(row.n_ticks, int(getattr(event, "n_ticks", 0)))
         if row.status == EpisodeStatus.RUNNING:

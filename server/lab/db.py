@@ -21,6 +21,7 @@ from typing import Any, Final, TypeVar
 
 from sqlalchemy import (
     JSON,
+    BigInteger,
     DateTime,
     Enum,
     ForeignKey,
@@ -35,8 +36,18 @@ from sqlalchemy.engine import Engine
 from sqlalchemy.orm import DeclarativeBase, Mapped, Session, mapped_column, relationship, sessionmaker
 from sqlalchemy.types import TypeDecorator
 
-SCHEMA_VERSION: Final = 1
+from server.core.episode_validation import EPISODE_ID_MAX_CHARS, MAX_REASON_CHARS
+from server.lab.db_upgrade import upgrade_schema
+
+SCHEMA_VERSION: Final = 2  # 2: episode status "failed" (server.lab.db_upgrade upgrades 1 in place)
 DEFAULT_DB_NAME: Final = "blendagger.db"
+# Column widths, the REST boundary's limits too (server.lab.api.validation): a longer value is
+# refused there with a 422 instead of failing here (PostgreSQL enforces VARCHAR lengths).
+NAME_MAX_CHARS: Final = 200  # experiment names and tasks, labels
+MODE_MAX_CHARS: Final = 64  # an arbitration mode name
+PATH_MAX_CHARS: Final = 1024
+STATION_MAX_CHARS: Final = 100
+SESSION_ID_MAX_CHARS: Final = 32
 
 
 class LabError(Exception):
@@ -95,6 +106,7 @@ class EpisodeStatus(enum.StrEnum):
     COMPLETE = "complete"
     INTERRUPTED = "interrupted"  # cut by a crash or a fault; data up to the last flush is kept
     DISCARDED = "discarded"  # excluded from training; the file is kept
+    FAILED = "failed"  # the recorder failed; the file keeps what was written (end_reason says why)
 
 
 class JobKind(enum.StrEnum):
@@ -138,8 +150,8 @@ class SchemaVersionRow(Base):
 class Experiment(Base):
     __tablename__ = "experiments"
     id: Mapped[int] = mapped_column(primary_key=True)
-    name: Mapped[str] = mapped_column(String(200), unique=True)
-    task: Mapped[str] = mapped_column(String(200))
+    name: Mapped[str] = mapped_column(String(NAME_MAX_CHARS), unique=True)
+    task: Mapped[str] = mapped_column(String(NAME_MAX_CHARS))
     n_subtasks: Mapped[int] = mapped_column(Integer, default=1)
     config: Mapped[dict[str, Any]] = mapped_column(default=dict)
     created_at: Mapped[datetime] = mapped_column(default=utc_now)
@@ -155,7 +167,7 @@ class Lineage(Base):
     __table_args__ = (UniqueConstraint("experiment_id", "mode", "training_target"),)
     id: Mapped[int] = mapped_column(primary_key=True)
     experiment_id: Mapped[int] = mapped_column(ForeignKey("experiments.id", ondelete="CASCADE"))
-    mode: Mapped[str] = mapped_column(String(64))  # a server.core.arbitration.MODE_FROM_NAME key
+    mode: Mapped[str] = mapped_column(String(MODE_MAX_CHARS))  # a server.core.arbitration.MODE_FROM_NAME key
     training_target: Mapped[str] = mapped_column(String(32))  # a TrainingTarget value
     experiment: Mapped[Experiment] = relationship(back_populates="lineages")
     rounds: Mapped[list[Round]] = relationship(
@@ -166,7 +178,7 @@ class Lineage(Base):
 class Checkpoint(Base):
     __tablename__ = "checkpoints"
     id: Mapped[int] = mapped_column(primary_key=True)
-    path: Mapped[str] = mapped_column(String(1024))
+    path: Mapped[str] = mapped_column(String(PATH_MAX_CHARS))
     kind: Mapped[CheckpointKind] = mapped_column(_enum_column(CheckpointKind))
     parent_id: Mapped[int | None] = mapped_column(ForeignKey("checkpoints.id"), default=None)
     metrics: Mapped[dict[str, Any]] = mapped_column(default=dict)
@@ -180,7 +192,7 @@ class Job(Base):
     status: Mapped[JobStatus] = mapped_column(_enum_column(JobStatus), default=JobStatus.QUEUED)
     progress: Mapped[float] = mapped_column(default=0.0)  # in [0, 1]
     message: Mapped[str] = mapped_column(String(2000), default="")
-    log_path: Mapped[str] = mapped_column(String(1024), default="")
+    log_path: Mapped[str] = mapped_column(String(PATH_MAX_CHARS), default="")
     params: Mapped[dict[str, Any]] = mapped_column(default=dict)
     result: Mapped[dict[str, Any] | None] = mapped_column(default=None)
     round_id: Mapped[int | None] = mapped_column(ForeignKey("rounds.id"), default=None)
@@ -214,10 +226,10 @@ class OperatorSession(Base):
     """A link for one operator: controls one station until it expires or is revoked."""
 
     __tablename__ = "operator_sessions"
-    id: Mapped[str] = mapped_column(String(32), primary_key=True)
+    id: Mapped[str] = mapped_column(String(SESSION_ID_MAX_CHARS), primary_key=True)
     token_sha256: Mapped[str] = mapped_column(String(64), unique=True, index=True)
-    label: Mapped[str] = mapped_column(String(200), default="")
-    station: Mapped[str] = mapped_column(String(100))
+    label: Mapped[str] = mapped_column(String(NAME_MAX_CHARS), default="")
+    station: Mapped[str] = mapped_column(String(STATION_MAX_CHARS))
     expires_at: Mapped[datetime]
     revoked_at: Mapped[datetime | None] = mapped_column(default=None)
     created_at: Mapped[datetime] = mapped_column(default=utc_now)
@@ -225,15 +237,15 @@ class OperatorSession(Base):
 
 class EpisodeRow(Base):
     __tablename__ = "episodes"
-    id: Mapped[str] = mapped_column(String(100), primary_key=True)  # the episode file's id
+    id: Mapped[str] = mapped_column(String(EPISODE_ID_MAX_CHARS), primary_key=True)  # the episode file's id
     round_id: Mapped[int | None] = mapped_column(ForeignKey("rounds.id"), default=None)
-    path: Mapped[str | None] = mapped_column(String(1024), default=None)
+    path: Mapped[str | None] = mapped_column(String(PATH_MAX_CHARS), default=None)
     source: Mapped[str] = mapped_column(String(32))  # an EpisodeSource value
-    mode: Mapped[str] = mapped_column(String(64), default="")
-    seed: Mapped[int | None] = mapped_column(default=None)
+    mode: Mapped[str] = mapped_column(String(MODE_MAX_CHARS), default="")
+    seed: Mapped[int | None] = mapped_column(BigInteger, default=None)  # up to 2**32-1 from the API
     n_ticks: Mapped[int] = mapped_column(default=0)
     status: Mapped[EpisodeStatus] = mapped_column(_enum_column(EpisodeStatus), default=EpisodeStatus.RUNNING)
-    end_reason: Mapped[str] = mapped_column(String(64), default="")
+    end_reason: Mapped[str] = mapped_column(String(MAX_REASON_CHARS), default="")
     success: Mapped[bool | None] = mapped_column(default=None)
     highest_subtask: Mapped[int | None] = mapped_column(default=None)
     operator_session_id: Mapped[str | None] = mapped_column(ForeignKey("operator_sessions.id"), default=None)
@@ -277,6 +289,7 @@ class Database:
 
     def create_all(self) -> None:
         """Create missing tables and check (or record) the schema version."""
+        upgrade_schema(self.engine, Base.metadata.tables["episodes"], SCHEMA_VERSION)  # older ones, in place
         Base.metadata.create_all(self.engine)
         with self.transaction() as session:
             row = session.scalars(select(SchemaVersionRow)).first()

@@ -6,7 +6,10 @@ Layout (robomimic's, plus our per-tick extras)::
     data/demo_<i>             attrs: num_samples, episode_id, source, mode, seed, status,
                                      success, highest_subtask, interrupted, control_rate_hz,
                                      group_names, header_metadata (JSON)
-    data/demo_<i>/obs/<key>        (T, *shape)  observation per tick
+    data/demo_<i>/obs/<key>        (T, *shape)  observation per tick; camera frames decoded:
+                                   obs/<name>_image (T, H, W, 3) uint8 RGB, as robomimic's
+    data/demo_<i>/camera_frame_index/<key>  (T,) int64  each camera frame's index on its camera
+    data/demo_<i>/camera_frame_age_s/<key>  (T,) float  its age when the loop used it [s]
     data/demo_<i>/next_obs/<key>   (T, *shape)  observation of the next tick (last one repeated)
     data/demo_<i>/actions          (T, A)       the recorded training target
     data/demo_<i>/dones            (T,)  int64  1 on the last tick
@@ -38,7 +41,11 @@ import numpy as np
 from server.core.episode_format import COLUMN_NAMES, Episode, EpisodeSource, read_episode
 from server.lab.db import Conflict, EpisodeRow, EpisodeStatus
 
-EXPORTED_STATUSES = (EpisodeStatus.COMPLETE, EpisodeStatus.INTERRUPTED)
+EXPORTED_STATUSES = (
+    EpisodeStatus.COMPLETE,
+    EpisodeStatus.INTERRUPTED,
+    EpisodeStatus.FAILED,
+)  # all kept ticks
 
 
 class ExportError(Conflict):
@@ -141,10 +148,14 @@ def _write_demo(group: h5py.Group, episode: Episode, labels: EpisodeLabels) -> b
     group.attrs["group_names"] = json.dumps(list(header.group_names))
     group.attrs["round_id"] = -1 if labels.round_id is None else labels.round_id
     group.attrs["header_metadata"] = json.dumps(header.metadata, default=str)
+    group.attrs["camera_keys"] = json.dumps(list(header.camera_keys))
     obs, next_obs = group.create_group("obs"), group.create_group("next_obs")
     for key, values in episode.observation.items():  # (T, *shape)
         obs.create_dataset(key, data=values)
         next_obs.create_dataset(key, data=np.concatenate([values[1:], values[-1:]]))
+    for key in header.camera_keys:
+        group.require_group("camera_frame_index").create_dataset(key, data=episode.image_frame_index[key])
+        group.require_group("camera_frame_age_s").create_dataset(key, data=episode.image_age_s[key])
     group.create_dataset("actions", data=episode.columns["training_target"])  # (T, A)
     dones = np.zeros(n, dtype=np.int64)
     dones[-1] = 1

@@ -9,12 +9,14 @@ to, hot-loaded into the policy worker with a ``LoadRequest``.
 
 Both job bodies run in a spawned subprocess (``server.lab.jobs.run_in_subprocess``) named by
 ``LabConfig.fine_tune_target`` / ``evaluate_target``, so torch never enters the server process.
+The fine-tune reports through the trainer's per-step callback: the job's progress and its message
+(``training step 12/40: loss 0.0412, 850 samples/s``), never by reading console output.
 """
 
 from __future__ import annotations
 
+import math
 import os
-import re
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -23,7 +25,9 @@ from typing import Any
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from policy_worker.progress import TrainingProgress
 from server.core.episode_format import EPISODE_SUFFIX, EpisodeSource
+from server.lab.checkpoint_roots import confine_checkpoint_path
 from server.lab.context import LabContext
 from server.lab.db import (
     Checkpoint,
@@ -42,7 +46,9 @@ from server.lab.db import (
 )
 from server.lab.jobs import JobContext, JobFailed, ProgressReporter, run_in_subprocess
 
-TRAINABLE_STATUSES = (EpisodeStatus.COMPLETE, EpisodeStatus.INTERRUPTED)
+# A failed episode (the recorder stopped it) keeps every tick written before the failure: those
+# are real corrections, so they are trained on and exported like an interrupted one.
+TRAINABLE_STATUSES = (EpisodeStatus.COMPLETE, EpisodeStatus.INTERRUPTED, EpisodeStatus.FAILED)
 
 
 def aggregated_episodes(session: Session, round_: Round) -> list[EpisodeRow]:
@@ -78,11 +84,13 @@ def start_fine_tune(
         raise Conflict(f"round {round_.id} has no complete episodes in its lineage yet; collect some first")
     lineage: Lineage = round_.lineage
     checkpoint_in = fetch(session, Checkpoint, round_.checkpoint_in_id, "checkpoint")
+    roots = lab.config.checkpoint_root_dirs
+    checkpoint_in_path = str(confine_checkpoint_path(checkpoint_in.path, roots))  # absolute, under a root
     demo_dirs = [str(d) for d in lineage.experiment.config.get("demo_dirs", [])]
     episode_paths = {e.id: str(e.path) for e in episodes}
     out_name = f"exp{lineage.experiment_id}-lineage{lineage.id}-round{round_.index}"
     params: dict[str, Any] = {
-        "checkpoint_in": checkpoint_in.path,
+        "checkpoint_in": checkpoint_in_path,
         "episode_ids": sorted(episode_paths),
         "demo_dirs": demo_dirs,
         "num_steps": num_steps,
@@ -91,12 +99,12 @@ def start_fine_tune(
     }
     config = lab.config
     loader = lab.checkpoint_loader
-    round_id, checkpoint_in_path, training_target = round_.id, checkpoint_in.path, lineage.training_target
+    round_id, training_target = round_.id, lineage.training_target
 
     def body(context: JobContext) -> dict[str, Any]:
         data_dir = config.jobs_dir / f"job-{context.job_id}" / "data"
         link_episodes(episode_paths, data_dir)
-        output_dir = config.checkpoints_dir / f"{out_name}-job{context.job_id}"
+        output_dir = roots[0] / f"{out_name}-job{context.job_id}"  # absolute: the record names it
         context.report(0.0, f"fine-tuning on {len(episode_paths)} episodes (+{len(demo_dirs)} demo folders)")
         kwargs = {
             "checkpoint_in": checkpoint_in_path,
@@ -170,7 +178,7 @@ def start_evaluation(
     """Queue an autonomous evaluation of ``checkpoint`` in simulation; return the job id."""
     config = lab.config
     kwargs = {
-        "checkpoint_path": checkpoint.path,
+        "checkpoint_path": str(confine_checkpoint_path(checkpoint.path, config.checkpoint_root_dirs)),
         "task": task,
         "n_rollouts": n_rollouts,
         "seed": seed,
@@ -283,32 +291,28 @@ def _hot_load(context: JobContext, loader: Any, checkpoint_path: str) -> str:
 # These run in the job's subprocess (``LabConfig.*_target``); torch and MuJoCo are imported here only.
 
 
-class _TqdmProgress:
-    """A stderr stand-in that forwards tqdm's ``n/total`` counts as job progress (and logs all)."""
+class TrainingReporter:
+    """Forwards the trainer's per-step ``TrainingProgress`` to the job: progress moves from
+    ``start`` to ``start + span`` over the steps, the message names the step, loss and rate.
 
-    _PATTERN = re.compile(rb"(\d+)/(\d+) \[")
+    At most one report per ``min_delta`` of progress (each is a database write), and always the last step.
+    """
 
-    def __init__(self, report: ProgressReporter, stream: Any, scale: float) -> None:
+    def __init__(
+        self, report: ProgressReporter, start: float = 0.02, span: float = 0.93, min_delta: float = 0.01
+    ) -> None:
+        if not (start >= 0.0 and span > 0.0 and start + span <= 1.0 and min_delta >= 0.0):
+            raise ValueError("need 0 <= start, span > 0, start + span <= 1 and min_delta >= 0")
         self._report = report
-        self._stream = stream
-        self._scale = scale
-        self._last = -1.0
+        self._start, self._span, self._min_delta = start, span, min_delta
+        self._last = -math.inf
 
-    def write(self, text: str) -> int:
-        matches = self._PATTERN.findall(text.encode())
-        if matches:
-            done, total = (int(v) for v in matches[-1])
-            fraction = 0.02 + self._scale * done / max(total, 1)
-            if fraction - self._last >= 0.01:
-                self._last = fraction
-                self._report(fraction, f"training step {done}/{total}")
-        return int(self._stream.write(text))
-
-    def flush(self) -> None:
-        self._stream.flush()
-
-    def isatty(self) -> bool:
-        return False
+    def __call__(self, progress: TrainingProgress) -> None:
+        fraction = self._start + self._span * progress.fraction
+        if progress.step < progress.total_steps and fraction - self._last < self._min_delta:
+            return
+        self._last = fraction
+        self._report(fraction, progress.describe())
 
 
 def fine_tune_policy(
@@ -320,23 +324,21 @@ def fine_tune_policy(
     num_steps: int | None,
     training_target: str,
 ) -> dict[str, Any]:
-    """IWR fine-tuning with ``policy_worker.training.fine_tune`` (the preset's recipe)."""
-    import contextlib
-    import sys
-
+    """IWR fine-tuning with ``policy_worker.training.fine_tune`` (the preset's recipe); the
+    trainer's per-step callback reports the job's progress (:class:`TrainingReporter`)."""
     from policy_worker.checkpoint import read_checkpoint_config
     from policy_worker.training import fine_tune
 
     report(0.01, f"loading {len(data_dirs)} data folders (training target: {training_target})")
-    with contextlib.redirect_stderr(_TqdmProgress(report, sys.stderr, scale=0.93)):
-        path = fine_tune(
-            Path(checkpoint_in),
-            tuple(Path(d) for d in data_dirs),
-            Path(output_dir),
-            num_steps=num_steps,
-            progress=True,
-            torch_threads=1,  # a shared CPU: leave the other cores to the server
-        )
+    path = fine_tune(
+        Path(checkpoint_in),
+        tuple(Path(d) for d in data_dirs),
+        Path(output_dir),
+        num_steps=num_steps,
+        progress=False,
+        torch_threads=1,  # a shared CPU: leave the other cores to the server
+        on_progress=TrainingReporter(report),
+    )
     info = read_checkpoint_config(path).get("info", {})
     metrics = {
         k: info[k] for k in ("steps", "samples", "d_i", "d_r", "final_loss", "first_loss") if k in info

@@ -9,7 +9,16 @@ deadline and spin the rest, lateness and overruns counted and recorded. ``LoopCo
 
 A tick without a policy action (no chunk covers it, the worker is slow or gone) holds the robot:
 ``adapter.hold()``, the arbitration state is frozen, the tick is recorded with
-``policy_available=False, holding=True``. Whatever ends the loop, a ``finally`` holds the robot.
+``policy_available=False, holding=True``. Cameras (a :class:`~server.station.camera_hub.CameraHub`)
+add their newest frames to each observation as ``<name>_image``; a tick where one is stale
+(too old, failed) holds the same way without asking the policy, whose history and chunks are
+dropped when the cameras go stale (``broker.reset``): once the frames are fresh again the
+policy starts over from them (``server.station.loop_cameras``). The snapshot names the stale
+cameras. Whatever ends the loop, a ``finally`` holds the robot.
+An episode whose recording fails ends at the next tick (footer reason ``recorder_failed``), and
+none starts while the recorder is unhealthy. Provenance: the header's ``checkpoint_id`` is the
+one of the episode's first chunk (requested after the reset), the footer's ``checkpoint_ids``
+every checkpoint whose actions the episode executed.
 """
 
 from __future__ import annotations
@@ -19,7 +28,7 @@ import math
 import queue
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from concurrent.futures import Future
 from dataclasses import replace
 from pathlib import Path
@@ -32,7 +41,9 @@ from robot_adapters.base import AdapterError, RobotAdapter
 from server.core.arbitration import ArbitrationState, TrainingTarget, arbitrate, mode_from_name
 from server.core.episode_format import EpisodeFooter, EpisodeHeader, TickRecord
 from server.core.protocol import StateSnapshot
-from server.station.chunk_broker import ChunkBroker
+from server.station.camera_hub import CameraHub
+from server.station.chunk_broker import ChunkBroker, PolicyStep
+from server.station.loop_cameras import LoopCameras
 from server.station.loop_snapshot import SnapshotContext, build_snapshot, raise_thread_priority
 from server.station.loop_types import EpisodeRun, EpisodeSummary, TickObserver, TickStats
 from server.station.operator_session import OperatorSessions
@@ -64,8 +75,10 @@ class ControlLoop:
         publish: Callable[[StateSnapshot], None],
         observer: TickObserver | None = None,
         clock: Callable[[], float] = time.monotonic,
+        cameras: CameraHub | None = None,
     ) -> None:
         self.adapter = adapter
+        self.cameras = LoopCameras(cameras)
         self.broker = broker
         self.sessions = sessions
         self.recorder = recorder
@@ -90,6 +103,11 @@ class ControlLoop:
         self._primed_observation = False
         self._replies_seen = 0
         self._step_m: float | None = None  # metres per tick at 1.0, known once connected
+
+    @property
+    def latest_observation(self) -> Mapping[str, Any]:
+        """The last observation read (any thread: the loop replaces the dict, never mutates it)."""
+        return self._observation
 
     # ---------------------------------------------------------------- commands
 
@@ -119,11 +137,18 @@ class ControlLoop:
             raise ControlLoopError(f"episode {self.episode.header.episode_id!r} is running; stop it first")
         if self.estopped:
             raise ControlLoopError("emergency stop is active; clear it before starting an episode")
-        observation = self.adapter.reset(seed)
+        recorder = self.recorder.health()
+        if not recorder.ok:
+            raise ControlLoopError(f"the recorder cannot record: {'; '.join(recorder.reasons)}")
+        if stale := self.cameras.start_refusal():
+            raise ControlLoopError(f"cannot start an episode while {stale}")
+        observation = self.cameras.prime(self.adapter.reset(seed))
         self.fault = ""  # the reset recovered the robot
         self._observation = observation
         self.broker.reset()
         primed = self.broker.prime(self.global_tick, observation)
+        checkpoint_id = self.broker.checkpoint_id if primed else ""  # the chunk the episode starts with
+        header = replace(header, metadata={**header.metadata, "checkpoint_id": checkpoint_id})
         path = self.recorder.open(header)
         self.episode = EpisodeRun(header, path)
         if not primed:
@@ -150,10 +175,13 @@ class ControlLoop:
             "policy_unavailable_ticks": run.n_unavailable,
             "overruns": run.n_overruns,
         }
+        if self.cameras.hub is not None:
+            metadata["camera_stale_ticks"] = run.n_camera_stale
         if run.hold_reasons:
             metadata["hold_reasons"] = sorted(run.hold_reasons)
+        metadata["checkpoint_ids"] = list(run.checkpoint_ids)
         footer = EpisodeFooter(run.n_ticks, time.time(), reason, success, highest, metadata)
-        self.recorder.finish(footer, kind)
+        self.recorder.finish(footer, kind, run.header.episode_id)
         self._safe_hold()
         return EpisodeSummary(
             run.header.episode_id,
@@ -165,7 +193,15 @@ class ControlLoop:
             overruns=run.n_overruns,
             success=success,
             highest_subtask=highest,
+            failed=kind == "failed",
         )
+
+    def end_failed_episode(self, episode_id: str) -> None:
+        """End ``episode_id`` if it is running and the recorder failed it (else nothing)."""
+        run = self.episode
+        mine = run is not None and run.header.episode_id == episode_id
+        if mine and self.recorder.episode_failure(episode_id) is not None:
+            self.end_episode("recorder_failed", kind="failed")
 
     def set_mode(self, name: str) -> None:
         if self.episode is not None:
@@ -236,6 +272,8 @@ class ControlLoop:
         record: TickRecord | None = None
         input_latency: float | None = None
         policy_ok = False
+        if self.episode is not None:  # the recorder closed a failed episode's file already
+            self.end_failed_episode(self.episode.header.episode_id)
         try:
             if self.episode is None or self.estopped or self.fault:
                 self._idle_tick(start_s)
@@ -269,12 +307,14 @@ class ControlLoop:
                     reply_latency,
                     input_latency,
                     thread_usage() - usage_at_start,
+                    *self.cameras.stats(),
                 )
             )
         self._last_start_s = start_s
         return record
 
     def _idle_tick(self, now_s: float) -> None:
+        self.cameras.idle()
         if not self.fault:  # a faulted robot is not polled; reset() in the next episode recovers
             self._observation = self.adapter.observe()
         self._safe_hold()
@@ -291,13 +331,15 @@ class ControlLoop:
     ) -> tuple[TickRecord, float | None]:
         run = self.episode
         assert run is not None
-        if self._primed_observation:
-            observation = self._observation  # the reset observation the first chunk answered
-            self._primed_observation = False
-            step = self.broker.step(self.global_tick, observation, already_pushed=True)
+        primed = self._primed_observation
+        self._primed_observation = False
+        # the reset observation the first chunk answered, or this tick's; with the cameras' frames
+        observation = self.cameras.observe(self._observation if primed else self.adapter.observe(), primed)
+        if self.cameras.stale:
+            step = self._camera_hold(run)
         else:
-            observation = self.adapter.observe()
-            step = self.broker.step(self.global_tick, observation)
+            self.cameras.fresh()
+            step = self.broker.step(self.global_tick, observation, already_pushed=primed)
         self._observation = observation
         view = self.sessions.latest_input(now_s)
         human = np.zeros(self.config.arbitration.groups.action_dim)
@@ -309,8 +351,9 @@ class ControlLoop:
         input_latency: float | None = None
         if step.action is None:
             self._safe_hold()
-            run.n_unavailable += 1
-            run.hold_reasons.add(":".join(step.hold_reason.split(":")[:2])[:80])
+            if not self.cameras.stale:
+                run.n_unavailable += 1
+                run.hold_reasons.add(":".join(step.hold_reason.split(":")[:2])[:80])
             executed = np.zeros_like(human)
             executed[6] = self._last_gripper
             result = None
@@ -331,17 +374,21 @@ class ControlLoop:
                 received = now_s - view.age_s
                 input_latency = self._clock() - received
             self._state = result.state
+            if step.checkpoint_id not in run.checkpoint_ids:
+                run.checkpoint_ids.append(step.checkpoint_id)
             executed = np.asarray(sent.action, dtype=np.float64)
             self._last_gripper = float(executed[6])
             blended, target = result.blended, result.training_target
         if overrun:
             run.n_overruns += 1
         n_groups = self.config.arbitration.groups.count
+        frame_index, frame_ages = self.cameras.record_fields()
         record = TickRecord(
             tick=run.n_ticks,
             t_monotonic_s=now_s,
             t_wall_s=time.time(),
-            observation={k: np.array(v, copy=True) for k, v in observation.items()},
+            # camera frames are read-only and shared; the recorder encodes them on its thread
+            observation={k: v if k in frame_ages else np.array(v, copy=True) for k, v in observation.items()},
             human_action=human,
             human_present=view.value is not None,
             policy_action=step.action.copy() if step.action is not None else np.zeros_like(human),
@@ -358,6 +405,8 @@ class ControlLoop:
             holding=step.action is None,
             overrun=overrun,
             lateness_s=max(0.0, lateness_s),
+            image_frame_index=frame_index,
+            image_age_s=frame_ages,
         )
         self.recorder.append(record)
         run.n_ticks += 1
@@ -371,6 +420,17 @@ class ControlLoop:
         if limit is not None and run.n_ticks >= limit:
             self.end_episode("timeout")
         return record, input_latency
+
+    def _camera_hold(self, run: EpisodeRun) -> PolicyStep:
+        """A held tick for stale cameras; on the first one the policy's history and chunks go."""
+        reason, stale = self.cameras.banner()
+        if self.cameras.went_stale():
+            log.warning("holding the robot: %s", reason)
+            self.broker.reset()  # its history holds the stale frames: start over once they are fresh
+        run.n_camera_stale += 1
+        run.hold_reasons.update(f"camera stale: {name}" for name in stale)
+        planned = np.zeros((0, self.config.arbitration.groups.action_dim))
+        return PolicyStep(None, 0.0, reason, planned, self.broker.latency_s, "")
 
     def _safe_hold(self) -> None:
         try:
@@ -393,6 +453,7 @@ class ControlLoop:
         if self._step_m is None:
             self._step_m = spec.scaling.max_linear_m_s / spec.scaling.control_rate_hz
         run = self.episode
+        camera_error, stale_cameras = self.cameras.banner()
         self._publish(
             build_snapshot(
                 SnapshotContext(
@@ -411,6 +472,9 @@ class ControlLoop:
                     overruns=self.n_overruns,
                     episode_id=run.header.episode_id if run is not None else "",
                     episode_tick=run.n_ticks if run is not None else 0,
+                    recorder_error=self.recorder.health().banner,
+                    camera_error=camera_error,
+                    stale_cameras=stale_cameras,
                 ),
                 record,
                 hold_reason,

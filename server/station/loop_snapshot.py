@@ -43,6 +43,9 @@ class SnapshotContext:
     overruns: int
     episode_id: str
     episode_tick: int
+    recorder_error: str = ""  # the recorder's banner: why recording fails or failed
+    camera_error: str = ""  # why cameras are stale or failed (a banner; the robot holds in an episode)
+    stale_cameras: tuple[str, ...] = ()
 
 
 def planned_path(
@@ -101,6 +104,9 @@ def build_snapshot(
         deadman_tripped=deadman,
         episode_id=context.episode_id,
         episode_tick=context.episode_tick,
+        recorder_error=context.recorder_error[:500],
+        camera_error=context.camera_error[:500],
+        stale_cameras=context.stale_cameras,
     )
 
 

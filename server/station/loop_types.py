@@ -26,6 +26,8 @@ class TickStats:
     # what the loop thread used during ``work_s``: ``work_s - work_usage.cpu_s`` is time it was not
     # running (see server.station.thread_usage for how to read the counters)
     work_usage: ThreadUsage = ZERO_USAGE
+    camera_ages_s: tuple[tuple[str, float], ...] = ()  # (camera, age of the frame used [s]) per camera
+    stale_cameras: tuple[str, ...] = ()  # cameras that were stale this tick
 
     @property
     def off_cpu_s(self) -> float:
@@ -46,6 +48,8 @@ class EpisodeRun:
     n_unavailable: int = 0
     n_overruns: int = 0
     hold_reasons: set[str] = field(default_factory=set)
+    checkpoint_ids: list[str] = field(default_factory=list)  # of the chunks executed, first use order
+    n_camera_stale: int = 0  # ticks held because a camera was stale
 
 
 @dataclass(frozen=True)
@@ -59,3 +63,4 @@ class EpisodeSummary:
     overruns: int = 0
     success: bool | None = None
     highest_subtask: int | None = None
+    failed: bool = False  # the recorder failed: ``n_ticks`` are the ticks its file holds

@@ -9,12 +9,20 @@ let go of the device. The arbitration then sees zero human input: in the blendin
 returns to the policy through the EMA (in HG-DAgger at once), so the robot keeps executing the
 policy rather than a stale human command; in pure teleoperation zero input means zero velocity
 (the robot holds). The snapshot's ``deadman_tripped`` and ``hold_reason`` tell the page.
+
+Session end: a client whose operator session was revoked (:meth:`OperatorSessions.end`) or whose
+``ClientInfo.expires_unix_s`` has passed loses the lease and its input at once, and can neither
+claim nor steer again: the loop sees no input from the very tick of expiry, the same "no input"
+as a deadman trip or a disconnect, whatever the websocket handler is doing.
 """
 
 from __future__ import annotations
 
 import enum
+import math
 import threading
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from server.core.protocol import OperatorInput
@@ -39,6 +47,7 @@ class InputOutcome(enum.Enum):
     NOT_CONTROLLER = "not_controller"  # watchers may not steer
     RATE_LIMITED = "rate_limited"
     STALE_SEQ = "stale_seq"  # an older seq than the last accepted: ignored
+    SESSION_ENDED = "session_ended"  # the client's operator session was revoked or has expired
 
 
 class TokenBucket:
@@ -67,9 +76,12 @@ def is_stale(received_s: float, now_s: float, deadman_s: float) -> bool:
 
 @dataclass(frozen=True)
 class ClientInfo:
+    """A connected page. ``expires_unix_s``: wall-clock end of its operator session (s since epoch)."""
+
     client_id: str
     label: str
     role: str  # "operator" | "staff"
+    expires_unix_s: float = math.inf  # staff and simulated operators never expire
 
 
 @dataclass(frozen=True)
@@ -85,10 +97,13 @@ class InputView:
 class OperatorSessions:
     """Connected clients, the single control lease, and the latest-input mailbox."""
 
-    def __init__(self, config: OperatorConfig) -> None:
+    def __init__(self, config: OperatorConfig, wall_clock: Callable[[], float] = time.time) -> None:
+        """``wall_clock``: seconds since the epoch, the clock of ``ClientInfo.expires_unix_s``."""
         self.config = config
+        self._wall_clock = wall_clock
         self._lock = threading.Lock()
         self._clients: dict[str, ClientInfo] = {}
+        self._ended: set[str] = set()  # connected clients whose session was revoked
         self._buckets: dict[str, TokenBucket] = {}
         self._controller: str | None = None
         self._latest: TimedInput | None = None
@@ -109,9 +124,27 @@ class OperatorSessions:
         with self._lock:
             self._clients.pop(client_id, None)
             self._buckets.pop(client_id, None)
+            self._ended.discard(client_id)
             if self._controller == client_id:
                 self._controller = None
                 self._latest = None
+
+    def end(self, client_id: str) -> None:
+        """The client's session was revoked: its lease ends, its input is dropped, it may not steer
+        or claim again. It stays listed until :meth:`disconnect` (its socket is being closed)."""
+        with self._lock:
+            if client_id not in self._clients:
+                return
+            self._ended.add(client_id)
+            if self._controller == client_id:
+                self._controller = None
+                self._latest = None
+
+    def _may_control_locked(self, client_id: str) -> bool:
+        info = self._clients.get(client_id)
+        if info is None or client_id in self._ended:
+            return False
+        return info.expires_unix_s == math.inf or self._wall_clock() < info.expires_unix_s
 
     @property
     def n_clients(self) -> int:
@@ -123,6 +156,8 @@ class OperatorSessions:
         with self._lock:
             if client_id not in self._clients:
                 raise OperatorSessionError(f"unknown client {client_id!r}")
+            if not self._may_control_locked(client_id):
+                return False
             if self._controller in (None, client_id):
                 self._controller = client_id
                 return True
@@ -164,6 +199,11 @@ class OperatorSessions:
             bucket = self._buckets.get(client_id)
             if bucket is None:
                 raise OperatorSessionError(f"unknown client {client_id!r}")
+            if not self._may_control_locked(client_id):
+                if self._controller == client_id:
+                    self._controller = None
+                    self._latest = None
+                return InputOutcome.SESSION_ENDED
             if not bucket.allow(now_s):
                 return InputOutcome.RATE_LIMITED
             if self._controller != client_id:
@@ -175,8 +215,13 @@ class OperatorSessions:
             return InputOutcome.ACCEPTED
 
     def latest_input(self, now_s: float) -> InputView:
-        """The controller's newest input, or ``None`` if there is none or it is stale."""
+        """The controller's newest input, or ``None`` if there is none or it is stale.
+
+        A controller whose session has expired loses the lease here, on the loop's tick."""
         with self._lock:
+            if self._controller is not None and not self._may_control_locked(self._controller):
+                self._controller = None
+                self._latest = None
             latest = self._latest
             label = self._label_locked()
         if latest is None:

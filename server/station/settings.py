@@ -10,7 +10,9 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from robot_adapters.cameras import DEFAULT_STALE_PERIODS
 from server.core.arbitration import MODE_FROM_NAME, ArbitrationConfig
+from server.station.recorder_health import RecorderConfig
 
 
 def _positive(name: str, value: float) -> None:
@@ -30,11 +32,15 @@ class LoopConfig:
     """
 
     control_rate_hz: float = 30.0
+    """Ticks per second of the loop [Hz]; must match the adapter's control rate."""
     realtime: bool = True
+    """Tick on the wall clock (True) or as fast as possible on the caller's thread (False)."""
     spin_s: float = 0.001
+    """Busy-wait this long before each deadline instead of sleeping [s]."""
     overrun_threshold_s: float | None = None  # default: half a period
     resync_after_s: float | None = None  # default: two periods
     snapshot_every_ticks: int = 1
+    """Publish a state snapshot every N ticks."""
     realtime_priority: int | None = None  # SCHED_FIFO priority of the loop thread (Linux, needs rights)
     # Before a real-time loop starts: gc.collect() then gc.freeze(), so that the interpreter's
     # periodic full collections (which hold the GIL while they scan every tracked object: tens
@@ -84,15 +90,23 @@ class BrokerConfig:
 
     replan_every: int | None = None  # default: the policy's n_action_steps
     margin_ticks: int = 1
+    """Extra ticks of lead on top of the measured reply latency."""
     initial_latency_s: float = 0.05
+    """Reply latency assumed before the first reply [s]."""
     latency_ema: float = 0.8  # smoothing of the reported latency
     latency_window: int = 20  # replies whose slowest latency sizes the lead
     request_timeout_s: float = 1.0
+    """A request outstanding this long counts as a failure [s]."""
     retry_backoff_s: float = 0.25
+    """Wait after a failure before the next request; doubles per failure [s]."""
     max_backoff_s: float = 2.0
+    """Longest wait between failed requests [s]."""
     first_chunk_timeout_s: float = 10.0
+    """Longest wait for the first chunk of an episode [s]."""
     synchronous: bool = False
+    """Infer inline on the loop's thread (deterministic non-real-time runs)."""
     hold_on_failure: bool = True
+    """On a failure drop the buffered chunk and hold at once (else finish it)."""
 
     def __post_init__(self) -> None:
         if self.replan_every is not None and self.replan_every < 1:
@@ -119,11 +133,17 @@ class OperatorConfig:
     """
 
     max_input_rate_hz: float = 120.0
+    """Operator inputs accepted per second; more are answered RATE_LIMITED [Hz]."""
     input_burst: int = 12
+    """Inputs accepted in a burst above the rate limit."""
     deadman_s: float = 0.2
+    """An input older than this counts as no input: control returns to the policy [s]."""
     snapshot_rate_hz: float = 30.0
+    """State snapshots sent to each operator per second [Hz]."""
     operators_may_run_episodes: bool = True
+    """Operators (not only staff) may start and stop episodes."""
     default_task: str = "lift"
+    """Task name recorded for episodes the operator page starts."""
 
     def __post_init__(self) -> None:
         _positive("max_input_rate_hz", self.max_input_rate_hz)
@@ -138,15 +158,28 @@ class StationConfig:
     """One station: a robot, a policy, the arbitration, the recorder."""
 
     station_id: str = "station-1"
+    """Name of the station in links, the database and episode headers."""
     mode: str = "blendagger"
+    """Arbitration mode at start (blendagger, hg_dagger, teleop, autonomous, ablations)."""
     arbitration: ArbitrationConfig = field(default_factory=ArbitrationConfig)
+    """Arbitration parameters (beta, delta, lambda, deadzone, DoF groups)."""
     loop: LoopConfig = field(default_factory=LoopConfig)
+    """Control-loop timing."""
     broker: BrokerConfig = field(default_factory=BrokerConfig)
+    """Chunk broker: when to ask the policy, what to do when it fails."""
     operator: OperatorConfig = field(default_factory=OperatorConfig)
+    """Operator connections: rate limit, deadman, snapshot rate."""
     recorder_dir: Path = Path("var/episodes")
+    """Folder the episodes are recorded into (relative: to the working directory)."""
     flush_interval_s: float = 1.0
+    """Longest time recorded ticks stay unwritten, in (0, 1] [s]."""
+    recorder: RecorderConfig = field(default_factory=RecorderConfig)  # disk guards
     max_episode_ticks: int | None = None
+    """Episodes stop after this many ticks (None: no limit)."""
     planned_path_points: int = 16
+    """Points of the policy's planned path sent in each snapshot."""
+    camera_stale_limit_s: float | None = None
+    """A camera frame older than this is stale and the robot holds (None: three control periods) [s]."""
 
     def __post_init__(self) -> None:
         if self.mode not in MODE_FROM_NAME:
@@ -160,6 +193,15 @@ class StationConfig:
             raise ValueError("max_episode_ticks must be >= 1")
         if not self.station_id:
             raise ValueError("station_id must not be empty")
+        if self.camera_stale_limit_s is not None:
+            _positive("camera_stale_limit_s", self.camera_stale_limit_s)
+
+    @property
+    def camera_stale_s(self) -> float:
+        """The staleness limit of camera frames [s]: ``camera_stale_limit_s`` or three periods."""
+        if self.camera_stale_limit_s is not None:
+            return self.camera_stale_limit_s
+        return DEFAULT_STALE_PERIODS * self.loop.period_s
 
 
 @dataclass(frozen=True)
@@ -167,12 +209,20 @@ class ServerSettings:
     """The HTTP service around one station."""
 
     host: str = "127.0.0.1"
+    """Address the HTTP server binds."""
     port: int = 8080
+    """TCP port of the page, the REST API and the websocket."""
     var_dir: Path = Path("var")
+    """Folder of the database, staff token, jobs and checkpoints."""
     staff_token: str = ""
+    """Staff bearer token (default: $BLENDAGGER_STAFF_TOKEN, else <var_dir>/staff_token)."""
     static_dir: Path | None = None  # default: the web_client package's static folder
     scene_view: bool = False
+    """Serve the 3D view (viser) of a MuJoCo station."""
     scene_view_port: int = 8081
+    """TCP port of the 3D view."""
+    checkpoint_roots: tuple[Path, ...] = ()
+    """Folders checkpoints may be registered and loaded from (default: var/checkpoints, var/experiments)."""
 
     def __post_init__(self) -> None:
         if not 0 <= self.port < 65536:

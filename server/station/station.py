@@ -6,6 +6,10 @@ robot's situation is posted to the loop thread and waits for it (``command_timeo
 the adapter is only ever used by the loop thread; callers in an event loop should run them in a
 thread pool. ``snapshot`` and ``submit_operator_input`` never wait.
 
+Cameras (an optional :class:`~server.station.camera_hub.CameraHub`) are the station's: started
+after the robot connects and before the loop, closed after the loop stops; their frames are
+observations (``<name>_image``) recorded as JPEG (episode format version 2).
+
 Real-time stations (``LoopConfig.realtime``) tick on their own thread after ``start``. With
 ``realtime=False`` no thread is started: :meth:`run_episode` ticks as fast as possible on the
 caller's thread through the same :meth:`ControlLoop.tick` (simulation experiments, tests).
@@ -26,11 +30,20 @@ from typing import Any
 
 from robot_adapters.base import AdapterError, RobotAdapter
 from server.core.arbitration import TrainingTarget, mode_from_name
-from server.core.episode_format import EpisodeHeader, EpisodeSource, TickRecord
+from server.core.episode_format import (
+    EpisodeFormatError,
+    EpisodeHeader,
+    EpisodeSource,
+    TickRecord,
+    validate_header,
+)
+from server.core.episode_validation import MAX_REASON_CHARS, validate_reason
 from server.core.policy import Policy
 from server.core.protocol import OperatorInput, StateSnapshot
+from server.station.camera_hub import CameraHub, CameraHubError
 from server.station.chunk_broker import ChunkBroker
 from server.station.control_loop import ControlLoop, ControlLoopError
+from server.station.health import HealthReport, assess
 from server.station.loop_types import EpisodeSummary, TickObserver
 from server.station.operator_session import InputOutcome, OperatorSessions
 from server.station.recorder import EpisodeListener, Recorder
@@ -41,6 +54,14 @@ log = logging.getLogger(__name__)
 
 class StationError(RuntimeError):
     """A station request that cannot be carried out; the message says what to do."""
+
+
+class StationInputError(StationError):
+    """A request with a value the station refuses (an id, seed, metadata or reason); fix the input."""
+
+
+class RecorderUnavailable(StationError):
+    """The recorder cannot record now (its health says why); new episodes are refused until it can."""
 
 
 class Station:
@@ -55,6 +76,7 @@ class Station:
         observer: TickObserver | None = None,
         command_timeout_s: float = 30.0,
         clock: Callable[[], float] = time.monotonic,
+        cameras: CameraHub | None = None,
     ) -> None:
         if recorder_dir is not None and recorder_dir != config.recorder_dir:
             config = replace(config, recorder_dir=recorder_dir)
@@ -65,16 +87,25 @@ class Station:
             )
         self.config = config
         self.adapter = adapter
+        self.cameras = cameras if cameras is not None and len(cameras) else None
         self.command_timeout_s = command_timeout_s
         self._clock = clock  # monotonic seconds; injectable for deterministic tests
         self.sessions = OperatorSessions(config.operator)
-        self.recorder = Recorder(config.recorder_dir, config.flush_interval_s)
+        self.recorder = Recorder(config.recorder_dir, config.flush_interval_s, config.recorder)
         self.broker = ChunkBroker(policy, config.broker, config.loop.period_s, clock)
         self._snapshot_cond = threading.Condition()
         self._snapshot: StateSnapshot | None = None
         self._snapshot_seq = 0
         self.loop = ControlLoop(
-            adapter, self.broker, self.sessions, self.recorder, config, self._publish, observer, clock
+            adapter,
+            self.broker,
+            self.sessions,
+            self.recorder,
+            config,
+            self._publish,
+            observer,
+            clock,
+            self.cameras,
         )
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -88,6 +119,12 @@ class Station:
         if self._started:
             return
         self.adapter.connect()
+        if self.cameras is not None:
+            try:
+                self._start_cameras(self.cameras)
+            except BaseException:
+                self.adapter.close()
+                raise
         self.recovered = self.recorder.start()
         self.broker.start()
         self._started = True
@@ -112,6 +149,8 @@ class Station:
             self._thread = None
         elif self.loop.episode is not None:
             self.loop.end_episode("interrupted", kind="interrupted")
+        if self.cameras is not None:
+            self.cameras.close()
         self.broker.close()
         self.recorder.close()
         try:
@@ -137,13 +176,15 @@ class Station:
         source: EpisodeSource,
         metadata: dict[str, Any],
     ) -> None:
-        """Reset the robot and start recording; returns once the first tick is due."""
-        if not episode_id or "/" in episode_id or episode_id.startswith("."):
-            raise StationError(f"episode_id must be a plain file name, got {episode_id!r}")
-        if self.recorder.path_for(episode_id).exists():
-            raise StationError(f"episode {episode_id!r} already exists; episode ids must be unique")
+        """Reset the robot and start recording; returns once the header is on disk.
+
+        Raises :class:`StationInputError` for a value the episode format cannot hold (checked
+        before the robot moves), :class:`RecorderUnavailable` while the recorder is unhealthy.
+        """
         spec = self.adapter.spec
         groups = self.config.arbitration.groups
+        camera_shapes = self.cameras.observation_shapes if self.cameras is not None else {}
+        camera_metadata = {"cameras": list(self.cameras.names)} if self.cameras is not None else {}
         header = EpisodeHeader(
             episode_id=episode_id,
             source=source,
@@ -151,25 +192,57 @@ class Station:
             mode=self.loop.mode.name,
             action_dim=groups.action_dim,
             group_names=groups.names,
-            observation_shapes=dict(spec.observation_shapes),
+            observation_shapes={**spec.observation_shapes, **camera_shapes},
             control_rate_hz=self.config.loop.control_rate_hz,
             seed=seed,
             created_unix_s=time.time(),
             metadata={
+                **metadata,  # the station's own keys win: provenance cannot be overridden
                 "station": self.config.station_id,
                 "adapter": spec.name,
                 "policy": self.broker.spec.name,
-                "checkpoint_id": self.broker.checkpoint_id,
                 "training_target": self.config.arbitration.training_target.value,
-                **metadata,
-            },
+                **camera_metadata,
+            },  # the loop adds "checkpoint_id": the one of the episode's first chunk
+            camera_keys=tuple(camera_shapes),
         )
+        try:
+            validate_header(header)
+        except EpisodeFormatError as exc:
+            raise StationInputError(f"cannot record this episode: {exc}") from exc
+        if self.recorder.path_for(episode_id).exists():
+            # A conflict with what is recorded (409), not a malformed value: the id itself is fine.
+            raise StationError(f"episode {episode_id!r} already exists; episode ids must be unique")
+        health = self.recorder.health()
+        if not health.ok:
+            raise RecorderUnavailable(f"the recorder cannot record: {'; '.join(health.reasons)}")
         self._call(lambda loop: loop.begin_episode(header, seed))
+        self.recorder.sync(self.command_timeout_s)
+        failure = self.recorder.episode_failure(episode_id)
+        if failure is not None:
+            self._call(lambda loop: loop.end_failed_episode(episode_id))
+            raise RecorderUnavailable(f"could not record episode {episode_id!r}: {failure}")
 
     def stop_episode(self, reason: str = "stopped") -> EpisodeSummary:
+        """End the episode; returns once its file is closed (or its recording failed).
+
+        ``n_ticks`` of the summary are the ticks on disk; ``failed`` says the recorder failed.
+        """
+        try:
+            validate_reason(reason)
+        except EpisodeFormatError as exc:
+            raise StationInputError(str(exc)) from exc
         result = self._call(lambda loop: loop.end_episode(reason))
         assert isinstance(result, EpisodeSummary)
-        return result
+        self.recorder.sync(self.command_timeout_s)
+        outcome = self.recorder.outcome(result.episode_id)
+        if outcome is None:  # still being written (a full disk): the recorder reports it later
+            return result
+        kind, n_ticks = outcome
+        if kind != "failed":
+            return replace(result, n_ticks=n_ticks)
+        why = self.recorder.episode_failure(result.episode_id) or "recorder failed"
+        return replace(result, n_ticks=n_ticks, failed=True, reason=why[:MAX_REASON_CHARS])
 
     def discard_episode(self) -> None:
         """Stop the episode with footer reason "discarded"; the file is kept (data is never deleted)."""
@@ -209,7 +282,8 @@ class Station:
             if stop_on_success and self.loop.episode is not None and self.adapter.progress().success:
                 return self.stop_episode("success")
         if self.loop.episode is None:
-            raise StationError(f"episode {episode_id!r} ended early: {self.loop.fault or 'stopped'}")
+            why = self.loop.fault or self.recorder.episode_failure(episode_id) or "stopped"
+            raise StationError(f"episode {episode_id!r} ended early: {why}")
         return self.stop_episode("timeout")
 
     def add_episode_listener(self, callback: EpisodeListener) -> None:
@@ -293,11 +367,34 @@ class Station:
             return self._thread.is_alive()
         return self._started and not self.config.loop.realtime
 
+    def health(self) -> HealthReport:
+        """Loop, policy worker and recorder health (see ``server.station.health``)."""
+        snapshot = self.snapshot()
+        return assess(
+            loop_alive=self.loop_alive,
+            snapshot=snapshot,
+            snapshot_age_s=time.time() - snapshot.server_time_ms / 1000.0,
+            worker_error=self.broker.last_error,
+            recorder=self.recorder.health(),
+        )
+
     @property
     def episode_running(self) -> bool:
         return self.loop.episode is not None
 
     # ---------------------------------------------------------------- internals
+
+    def _start_cameras(self, cameras: CameraHub) -> None:
+        shared = sorted(set(self.adapter.spec.observation_shapes) & set(cameras.observation_shapes))
+        if shared:
+            raise StationError(
+                f"camera observation keys {', '.join(shared)} are also the adapter's observations; "
+                "rename the cameras (or turn off the adapter's own camera rendering)"
+            )
+        try:
+            cameras.start()
+        except CameraHubError as exc:
+            raise StationError(str(exc)) from exc
 
     def _publish(self, snapshot: StateSnapshot) -> None:
         with self._snapshot_cond:

@@ -22,8 +22,44 @@ def test_profiles_have_the_papers_sizes():
     assert paper.training_seeds == (0, 1, 2)
     smoke = profile("smoke")
     assert smoke.rounds == 1 and smoke.episodes_per_round <= 2
-    with pytest.raises(ExperimentConfigError, match="smoke, cpu, paper"):
+    with pytest.raises(ExperimentConfigError, match="smoke, cpu, cpu-visual, paper"):
         profile("huge")
+
+
+def test_the_paper_profile_trains_paper_sim_on_its_cameras():
+    paper = profile("paper", "lift")
+    assert paper.policy_preset == "paper-sim"
+    assert paper.cameras == ("agentview", "birdview", "robot0_eye_in_hand")  # 2 external / 1 wrist
+    assert paper.camera_size_px == 128
+    visual = profile("cpu-visual", "lift")
+    assert visual.policy_preset == "cpu-visual" and visual.cameras == ("agentview", "robot0_eye_in_hand")
+    assert (visual.rounds, visual.n_demos) == (profile("cpu").rounds, profile("cpu").n_demos)
+    assert profile("cpu").cameras == () and profile("cpu").policy_preset == "cpu-small"  # low-dim
+
+
+def test_cameras_must_match_the_policy_preset():
+    from dataclasses import replace
+
+    cpu = profile("cpu")
+    with pytest.raises(ExperimentConfigError, match="reads camera images"):
+        replace(cpu, policy_preset="paper-sim")
+    with pytest.raises(ExperimentConfigError, match="low-dim"):
+        replace(cpu, cameras=("agentview",))
+    with pytest.raises(ExperimentConfigError, match="valid: paper-sim, paper-real, cpu-small, cpu-visual"):
+        replace(cpu, policy_preset="huge")
+    with pytest.raises(ExperimentConfigError, match="crops 116x116"):
+        replace(profile("paper"), camera_size_px=84)
+    with pytest.raises(ExperimentConfigError, match="distinct"):
+        replace(profile("cpu-visual"), cameras=("agentview", "agentview"))
+
+
+def test_a_low_dim_config_is_stored_as_before_cameras_existed():
+    """Folders of experiments run before the camera fields existed resume (same config.json)."""
+    stored = profile("cpu").to_json()
+    assert "cameras" not in stored and "camera_size_px" not in stored
+    assert ExperimentConfig.from_json(stored) == profile("cpu")
+    visual = profile("paper", "door")
+    assert ExperimentConfig.from_json(json.loads(json.dumps(visual.to_json()))) == visual
 
 
 def test_methods_and_validation():
@@ -57,24 +93,23 @@ def test_seed_ranges_are_disjoint():
     assert plan.collection_seeds(1, 3) == plan.collection_seeds(1, 3)  # same starts for every method
 
 
-def _experiment_args(*argv: str):
-    from server.cli.main import build_parser
+def config_from_args(*argv: str):
+    from server.cli.experiment import parse_experiment
 
-    return build_parser().parse_args(["experiment", "--out", "unused", *argv])
+    return parse_experiment(["--out", "unused", *argv]).experiment
 
 
 def test_cli_methods_override_a_config_file_only_when_given(tmp_path):
-    from server.cli.experiment import config_from_args
     from server.experiment.config import ABLATION_METHODS
 
     path = tmp_path / "config.json"
     path.write_text(json.dumps(profile("cpu", "door", ("hg_dagger",)).to_json()))
-    from_file = config_from_args(_experiment_args("--config", str(path)))
+    from_file = config_from_args("--config", str(path))
     assert [m.name for m in from_file.methods] == ["hg_dagger"]
-    added = config_from_args(_experiment_args("--config", str(path), "--methods", "hg_dagger,ablations"))
+    added = config_from_args("--config", str(path), "--methods", "hg_dagger,ablations")
     assert [m.name for m in added.methods] == ["hg_dagger", *ABLATION_METHODS]
     assert added.task == "door" and added.rounds == 3
-    default = config_from_args(_experiment_args("--profile", "cpu", "--task", "lift"))
+    default = config_from_args("--profile", "cpu", "--task", "lift")
     assert [m.name for m in default.methods] == ["blendagger", "hg_dagger"]
 
 

@@ -90,6 +90,9 @@ def test_report_results_and_database(smoke_run):
     out, ledger = smoke_run
     report = Path(ledger.steps["report"]["result"])
     assert report.exists() and "Bayes" in report.read_text()
+    # every checkpoint's losses.csv is plotted: the base policy and each method's fine-tunes
+    assert "## Training loss" in report.read_text() and "| base |" in report.read_text()
+    assert (report.parent / "training_loss.png").stat().st_size > 1000
     results = json.loads((report.parent / "results.json").read_text())
     assert results
     from sqlalchemy import func, select

@@ -58,6 +58,15 @@ test("hold banner: e-stop, deadman, worker lost, idle, none", async () => {
   assert.equal(holdBanner({ ...base, holding: true, hold_reason: "policy worker unreachable" }).kind, "worker");
   assert.equal(holdBanner({ ...base, holding: true, episode_state: "idle", hold_reason: "no episode running" }).kind, "idle");
   assert.equal(holdBanner({ ...base, holding: true, hold_reason: "adapter fault" }).kind, "hold");
+  const failing = { ...base, holding: true, episode_state: "idle", recorder_error: "disk full (ENOSPC)" };
+  assert.equal(holdBanner(failing).kind, "recorder");
+  assert.match(holdBanner(failing).text, /ENOSPC/);
+  assert.equal(holdBanner({ ...failing, episode_state: "estopped" }).kind, "estop");
+  const stale = { ...base, holding: true, hold_reason: "camera wrist is stale", camera_error: "camera wrist is stale", stale_cameras: ["wrist"] };
+  assert.equal(holdBanner(stale).kind, "camera");
+  assert.match(holdBanner(stale).title, /ROBOT HOLDING/);
+  assert.equal(holdBanner({ ...stale, episode_state: "idle" }).title, "CAMERA STALE");
+  assert.equal(holdBanner({ ...stale, recorder_error: "ENOSPC" }).kind, "recorder");
 });
 
 test("chart axis steps are round numbers", async () => {

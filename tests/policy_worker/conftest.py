@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from tests.policy_worker.synthetic import write_demos
+from tests.policy_worker.visual import record_visual_demos, train_visual
 
 LEARNING_STEPS = 1200
 
@@ -54,3 +55,15 @@ def _quick(tmp_path_factory: pytest.TempPathFactory, demo_dir: Path, seed: int) 
 def quick_checkpoints(tmp_path_factory: pytest.TempPathFactory, demo_dir: Path) -> tuple[Path, Path]:
     """Two different briefly trained checkpoints (for the worker and hot reload)."""
     return _quick(tmp_path_factory, demo_dir, 1), _quick(tmp_path_factory, demo_dir, 2)
+
+
+@pytest.fixture(scope="session")
+def visual_demo_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Two Lift demonstrations with two rendered 84x84 cameras (``blendagger demos --cameras``)."""
+    return record_visual_demos(tmp_path_factory.mktemp("visual-demos"))
+
+
+@pytest.fixture(scope="session")
+def visual_checkpoint(tmp_path_factory: pytest.TempPathFactory, visual_demo_dir: Path) -> Path:
+    """``cpu-visual`` trained for a handful of steps on ``visual_demo_dir``."""
+    return train_visual(visual_demo_dir, tmp_path_factory.mktemp("visual") / "ckpt")

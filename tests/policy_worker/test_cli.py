@@ -25,10 +25,10 @@ def test_train_then_fine_tune_from_the_cli(tmp_path: Path) -> None:
     for i in range(2):
         write_episode(demos, f"demo-{i}", EpisodeSource.DEMO, i, n_ticks=20)
         write_episode(round1, f"coll-{i}", EpisodeSource.COLLECTION, 5 + i, 20, (3, 9))
-    common = ["--steps", "3", "--batch-size", "8", "--no-progress"]
-    assert main(["train", "--data", str(demos), "--out", str(tmp_path / "base"), *common]) == 0
-    args = ["train", "--data", str(demos), "--data", str(round1), "--out", str(tmp_path / "ft")]
-    assert main([*args, "--base", str(tmp_path / "base"), "--dr-setting", "real", *common]) == 0
+    common = ["--num-steps", "3", "--batch-size", "8", "--no-progress"]
+    assert main(["train", "--data-dirs", str(demos), "--output-dir", str(tmp_path / "base"), *common]) == 0
+    args = ["train", "--data-dirs", str(demos), str(round1), "--output-dir", str(tmp_path / "ft")]
+    assert main([*args, "--base-checkpoint", str(tmp_path / "base"), "--dr-setting", "real", *common]) == 0
     info = read_checkpoint_config(tmp_path / "ft")["info"]
     assert info["iwr"] is True and info["dr_setting"] == "real"
     assert info["d_i"] == 2 * 7 and info["d_r"] == 2 * 20  # real setting: D_R = demos only
@@ -38,14 +38,13 @@ def test_train_then_fine_tune_from_the_cli(tmp_path: Path) -> None:
 def test_worker_niceness_is_bounded_and_up_lowers_the_co_located_worker(tmp_path: Path) -> None:
     import pytest
 
+    from policy_worker.worker_command import parse_worker
     from server.cli.commands import WORKER_NICENESS, start_worker
-    from server.cli.main import build_parser
 
-    parser = build_parser()
-    assert parser.parse_args(["worker", "--checkpoint", "c"]).nice == 0
-    assert parser.parse_args(["worker", "--checkpoint", "c", "--nice", "5"]).nice == 5
+    assert parse_worker(["--checkpoint", "c"]).nice == 0
+    assert parse_worker(["--checkpoint", "c", "--nice", "5"]).nice == 5
     with pytest.raises(SystemExit):
-        parser.parse_args(["worker", "--checkpoint", "c", "--nice", "20"])
+        parse_worker(["--checkpoint", "c", "--nice", "20"])
     assert 0 < WORKER_NICENESS < 20
     worker = start_worker(tmp_path / "no-checkpoint", 1, None, tmp_path)  # fails to load, exits
     assert worker.wait(timeout=120) != 0

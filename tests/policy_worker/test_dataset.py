@@ -53,6 +53,17 @@ def test_layout_comes_from_the_headers() -> None:
         resolve_layout(shapes, ModelConfig(low_dim_keys=("depth",)))
 
 
+def test_a_crop_larger_than_the_recorded_images_is_refused() -> None:
+    """paper-sim crops 116x116: on 84x84 recordings the crop would silently be no crop at all."""
+    from policy_worker.config import preset
+
+    shapes = {"robot0_eef_pos": (3,), "agentview_image": (84, 84, 3)}
+    with pytest.raises(ConfigError, match="crop 116x116 is larger than 'agentview_image' \\(84x84\\)"):
+        resolve_layout(shapes, preset("paper-sim").model)
+    assert resolve_layout(shapes, preset("cpu-visual").model).image_keys == ("agentview_image",)  # 76x76
+    assert resolve_layout({**shapes, "agentview_image": (128, 128, 3)}, preset("paper-sim").model).image_keys
+
+
 def test_samples_pad_at_episode_ends(mixed_dir: Path) -> None:
     episodes = load_episodes([mixed_dir])
     assert len(episodes) == 4  # the evaluation episode is not training data

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import os
 import threading
 import urllib.request
 from collections.abc import Iterator
@@ -27,7 +29,8 @@ def _obs(t: int = 2) -> dict[str, npt.NDArray[Any]]:
 
 @pytest.fixture(scope="module")
 def worker(quick_checkpoints: tuple[Path, Path]) -> Iterator[WorkerThread]:
-    with WorkerThread(PolicyWorker(WorkerConfig(quick_checkpoints[0], port=0))) as running:
+    config = WorkerConfig(quick_checkpoints[0], port=0, allow_unauthenticated=True)
+    with WorkerThread(PolicyWorker(config)) as running:
         yield running
 
 
@@ -52,7 +55,9 @@ def test_metadata_infer_confidence_reset(worker: WorkerThread) -> None:
         policy.reset()
 
 
-def test_wrong_shapes_get_typed_errors_and_the_connection_stays(worker: WorkerThread) -> None:
+def test_wrong_shapes_get_typed_errors_and_the_connection_stays(
+    worker: WorkerThread, quick_checkpoints: tuple[Path, Path]
+) -> None:
     with RemotePolicy(worker.url, timeout_s=10) as policy:
         with pytest.raises(RemotePolicyError) as info:
             policy.infer_stacked({"robot0_eef_pos": np.zeros((2, 4)), "object-state": np.zeros((2, 3))})
@@ -60,8 +65,11 @@ def test_wrong_shapes_get_typed_errors_and_the_connection_stays(worker: WorkerTh
         with pytest.raises(RemotePolicyError, match="missing observation key"):
             policy.confidence({"robot0_eef_pos": np.zeros(3)})
         with pytest.raises(RemotePolicyError) as info:
-            policy.load("/no/such/checkpoint")
+            policy.load(str(quick_checkpoints[0].parent / "no-such-checkpoint"))  # under the root
         assert info.value.code == "bad_request"
+        with pytest.raises(RemotePolicyError) as info:
+            policy.load("/no/such/checkpoint")  # outside the worker's checkpoint roots
+        assert info.value.code == "forbidden"
         assert policy.infer_stacked(_obs()).actions.shape == (16, 7)  # same connection still works
 
 
@@ -123,13 +131,17 @@ def test_openpi_style_frames(worker: WorkerThread) -> None:
 def test_healthz(worker: WorkerThread) -> None:
     with urllib.request.urlopen(f"http://127.0.0.1:{worker.worker.port}/healthz", timeout=10) as response:
         assert response.status == 200
-        assert b'"status": "ok"' in response.read()
+        body = json.loads(response.read())
+    assert body["status"] == "ok" and body["pid"] == os.getpid()  # up checks it started this worker
 
 
 def test_hot_reload_while_a_client_is_connected(quick_checkpoints: tuple[Path, Path]) -> None:
     first, second = quick_checkpoints
+    config = WorkerConfig(
+        first, port=0, allow_unauthenticated=True, checkpoint_roots=(first.parent, second.parent)
+    )
     with (
-        WorkerThread(PolicyWorker(WorkerConfig(first, port=0))) as running,
+        WorkerThread(PolicyWorker(config)) as running,
         RemotePolicy(running.url, timeout_s=30) as user,
         RemotePolicy(running.url, timeout_s=30) as admin,
     ):

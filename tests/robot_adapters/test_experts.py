@@ -12,7 +12,7 @@ from robot_adapters.demos import record_demos, run_expert_episode
 from robot_adapters.expert_registry import make_expert
 from robot_adapters.experts import ExpertError, LiftExpert
 from robot_adapters.mujoco_sim import MujocoAdapter, MujocoConfig
-from server.cli.main import build_parser
+from server.cli.main import SUBCOMMANDS
 from server.core.episode_format import EpisodeSource, read_episode
 
 pytest.importorskip("robosuite")
@@ -69,8 +69,11 @@ def test_record_demos_keeps_successful_episodes(tmp_path: Path) -> None:
 
 
 def test_demos_cli_is_registered() -> None:
-    args = build_parser().parse_args(["demos", "--task", "lift", "--episodes", "3", "--out", "/tmp/x"])
-    assert args.episodes == 3 and args.task == "lift" and callable(args.handler)
+    from robot_adapters.cli import parse_demos
+
+    command = parse_demos(["--task", "lift", "--episodes", "3", "--out", "/tmp/x", "--robots", "XArm7"])
+    assert (command.episodes, command.sim.task, command.sim.robots) == (3, "lift", "XArm7")
+    assert SUBCOMMANDS["demos"][1] == "robot_adapters.cli:demos_main"
 
 
 @pytest.mark.parametrize("mode", ["blendagger", "hg_dagger"])

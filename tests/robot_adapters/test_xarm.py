@@ -1,4 +1,8 @@
-"""XArmAdapter against the fake SDK boundary: calls, units, safety, faults, reconnect, gripper."""
+"""XArmAdapter against the fake SDK boundary: calls, units, safety, faults, reconnect, gripper.
+
+The arm itself is exercised by ``tests/hardware/`` (``pytest -m hardware --station FILE``); the
+fake's fidelity to the installed SDK by ``test_xarm_sdk_contract.py``.
+"""
 
 from __future__ import annotations
 
@@ -11,7 +15,7 @@ import pytest
 
 from robot_adapters import AdapterFault, NotConnected
 from robot_adapters.xarm import XArmAdapter, XArmConfig, rpy_to_quat
-from robot_adapters.xarm_sdk_fake import FENCE_ERROR, FakeXArmAPI, ManualClock
+from robot_adapters.xarm_sdk_fake import FENCE_ERROR, READY, FakeArmFactory, FakeXArmAPI, ManualClock
 
 TICK_S = 1.0 / 30.0
 
@@ -51,17 +55,48 @@ def _last_velocity_call(api: FakeXArmAPI):  # type: ignore[no-untyped-def]
     return api.calls_named("vc_set_cartesian_velocity")[-1]
 
 
-def test_config_is_validated() -> None:
-    with pytest.raises(ValueError, match="ip"):
-        XArmConfig(ip="")
-    with pytest.raises(ValueError, match="dof"):
-        XArmConfig(ip="x", dof=4)
-    with pytest.raises(ValueError, match="command_duration_s"):
-        XArmConfig(ip="x", command_duration_s=0.01)  # shorter than a 30 Hz tick: stutter
-    with pytest.raises(ValueError, match="reduced_max_tcp_speed_mm_s"):
-        XArmConfig(ip="x", max_linear_mm_s=200.0, reduced_max_tcp_speed_mm_s=250.0)
-    with pytest.raises(ValueError, match="workspace"):
-        XArmConfig(ip="x", workspace_min_m=(0.5, 0, 0), workspace_max_m=(0.4, 1, 1))
+@pytest.mark.parametrize(
+    ("fields", "message"),
+    [
+        ({"ip": ""}, r"^ip must be the control box's IPv4 address"),
+        ({"ip": "xarm.lab"}, r"^ip must be .* serial port"),
+        ({"dof": 5}, r"^dof 5 \(xArm5\) is not supported"),
+        ({"dof": 4}, r"^dof must be 6 \(xArm6\) or 7 \(xArm7\), got 4"),
+        ({"control_rate_hz": float("nan")}, r"^control_rate_hz must be a positive finite number"),
+        ({"max_linear_mm_s": -1.0}, r"^max_linear_mm_s must be a positive"),
+        ({"max_angular_rad_s": 2.0}, r"^max_angular_rad_s must be <= 1.0"),
+        ({"command_duration_s": 0.01}, r"^command_duration_s must be at least one control tick"),
+        ({"max_linear_mm_s": 200.0, "reduced_max_tcp_speed_mm_s": 250.0}, r"^reduced_max_tcp_speed_mm_s"),
+        ({"max_linear_mm_s": 150.0, "reduced_max_tcp_speed_mm_s": 120.0}, r"^reduced_max_tcp_speed_mm_s"),
+        (
+            {"workspace_min_m": (0.5, 0.0, 0.0), "workspace_max_m": (0.4, 1.0, 1.0)},
+            r"^workspace_min_m .* below",
+        ),
+        ({"workspace_max_m": (650.0, 350.0, 500.0)}, r"^workspace_max_m .* \(metres, not millimetres\)"),
+        ({"fence_margin_m": 0.5}, r"^fence_margin_m must be in \[0, 0.1\]"),
+        ({"max_axis": (1.0, 1.0, 1.0)}, r"^max_axis needs 6 values"),
+        ({"gripper_open_pos": 900.0}, r"^gripper_open_pos must be in \[-10, 850\]"),
+        ({"gripper_open_pos": 0.0}, r"^gripper_open_pos must differ"),
+        ({"gripper_speed_rpm": 0.0}, r"^gripper_speed_rpm must be in \[1, 5000\]"),
+        (
+            {"home_pose_mm_rad": (900.0, 0.0, 200.0, 3.14, 0.0, 0.0)},
+            r"^home_pose_mm_rad .* inside the workspace",
+        ),
+        ({"home_pose_mm_rad": (300.0, 0.0)}, r"^home_pose_mm_rad needs 6 finite values"),
+        ({"reconnect_attempts": -1}, r"^reconnect_attempts must be in \[0, 10\]"),
+        ({"n_subtasks": 0}, r"^n_subtasks must be >= 1"),
+    ],
+)
+def test_config_is_validated(fields: dict[str, object], message: str) -> None:
+    kwargs: dict[str, object] = {"ip": "10.0.0.7", **fields}
+    with pytest.raises(ValueError, match=message):
+        XArmConfig(**kwargs)  # type: ignore[arg-type]
+
+
+def test_config_accepts_the_paper_arm_and_an_xarm7() -> None:
+    six = XArmConfig(ip="192.168.1.210", dof=6, has_gripper=True, max_linear_mm_s=80.0)
+    assert six.fence_boundary_mm == [680, 120, 380, -380, 530, -10]
+    assert XArmConfig(ip="localhost", dof=7).dof == 7
 
 
 def test_no_io_before_connect() -> None:
@@ -82,6 +117,7 @@ def test_connect_issues_setup_calls_in_order() -> None:
         "connect",
         "register_error_warn_changed_callback",
         "register_connect_changed_callback",
+        "get_err_warn_code",
         "clean_error",
         "clean_warn",
         "motion_enable",
@@ -98,10 +134,10 @@ def test_connect_issues_setup_calls_in_order() -> None:
     assert names == expected
     assert api.calls_named("set_mode")[-1].args == (5,)
     assert api.calls_named("set_state")[-1].args == (0,)
-    assert api.mode == 5 and api.state == 0 and api.fence_on and api.reduced_on
+    assert api.mode == 5 and api.state == READY and api.arm.fence_on and api.arm.reduced_on
     # Box (0.15..0.65, -0.35..0.35, 0.02..0.50) m + 0.03 m margin, in the SDK's max/min order.
     assert api.calls_named("set_reduced_tcp_boundary")[0].args == ([680, 120, 380, -380, 530, -10],)
-    assert api.reduced_max_tcp_speed_mm_s == 200.0
+    assert api.arm.reduced_max_tcp_speed_mm_s == 200.0
     adapter.connect()  # connected and healthy: nothing new happens
     assert len(factory.made) == 1 and api.call_names() == expected
 
@@ -110,14 +146,33 @@ def test_normalised_one_is_max_mm_s_and_rotation_in_rad_s() -> None:
     adapter, factory = _adapter(max_linear_mm_s=80.0, max_angular_rad_s=0.4)
     with adapter:
         adapter.reset()
-        sent = adapter.command(_action(1.0, -0.5, 0.0, 0.0, 0.0, 1.0))
+        sent = adapter.command(_action(0.8, -0.5, 0.0, 0.0, 0.0, 1.0))
         assert not sent.clamped and not sent.refused
         call = _last_velocity_call(factory.api)
-        np.testing.assert_allclose(call.args[0], [80.0, -40.0, 0.0, 0.0, 0.0, 0.4])
+        np.testing.assert_allclose(call.args[0], [64.0, -40.0, 0.0, 0.0, 0.0, 0.4])
         assert call.kwargs["is_radian"] is True  # the fake, like the SDK, defaults to degrees
         assert call.kwargs["is_tool_coord"] is False
         assert adapter.spec.scaling.max_linear_m_s == pytest.approx(0.08)
         assert adapter.spec.scaling.max_angular_rad_s == pytest.approx(0.4)
+
+
+def test_speed_caps_bound_the_norms_not_only_each_axis() -> None:
+    adapter, factory = _adapter(max_linear_mm_s=100.0, max_angular_rad_s=0.5)
+    with adapter:
+        adapter.reset()
+        sent = adapter.command(_action(1.0, 1.0, 1.0, 1.0, -1.0, 1.0))  # diagonal: 173 mm/s if per axis
+        assert sent.clamped and sent.reason == "speed"
+        twist = np.asarray(_last_velocity_call(factory.api).args[0])
+        assert np.linalg.norm(twist[:3]) == pytest.approx(100.0)
+        assert np.linalg.norm(twist[3:]) == pytest.approx(0.5)
+        np.testing.assert_allclose(
+            twist[:3] / np.linalg.norm(twist[:3]), np.ones(3) / math.sqrt(3)
+        )  # direction kept
+        start = factory.api.position_mm
+        for _ in range(30):
+            adapter.command(_action(1.0, 1.0, 1.0))
+            factory.api.advance(TICK_S)
+        assert np.linalg.norm(factory.api.position_mm - start) == pytest.approx(100.0, rel=1e-6)  # 1 s
 
 
 def test_integrated_motion_matches_scaling() -> None:
@@ -166,9 +221,10 @@ def test_out_of_range_is_clipped_before_sending() -> None:
     with adapter:
         adapter.reset()
         sent = adapter.command(np.array([7.0, -3.0, 0.2, 0.0, 2.0, 0.0, 5.0]))
-        assert sent.clamped and not sent.refused
-        np.testing.assert_allclose(sent.action, [1.0, -1.0, 0.2, 0.0, 1.0, 0.0, 1.0])
-        np.testing.assert_allclose(_last_velocity_call(factory.api).args[0], [100, -100, 20, 0, 0.5, 0])
+        assert sent.clamped and not sent.refused and sent.reason == "range,speed"
+        linear = np.array([1.0, -1.0, 0.2]) / math.sqrt(2.04)  # clipped to [-1, 1], then norm 1
+        np.testing.assert_allclose(sent.action, [*linear, 0.0, 1.0, 0.0, 1.0])
+        np.testing.assert_allclose(_last_velocity_call(factory.api).args[0], [*(100 * linear), 0, 0.5, 0])
         assert factory.api.calls_named("set_gripper_position")[-1].args == (0.0,)  # +1: closed
 
 
@@ -201,7 +257,7 @@ def test_controller_error_holds_and_refuses_until_reset() -> None:
             adapter.command(_action(1.0))
         assert all(c.args[0] == [0.0] * 6 for c in api.calls_named("vc_set_cartesian_velocity")[n_calls:])
         adapter.reset()
-        assert adapter.fault is None and api.error_code == 0 and api.state == 0 and api.mode == 5
+        assert adapter.fault is None and api.error_code == 0 and api.state == READY and api.mode == 5
         adapter.command(_action(1.0))
         assert _last_velocity_call(api).args[0][0] == 100.0
 
@@ -299,7 +355,7 @@ def test_reconnect_after_lost_connection() -> None:
         adapter.command(_action(1.0))
     adapter.connect()  # a fresh SDK object, configured from scratch
     assert len(factory.made) == 2 and factory.made[0].call_names()[-1] == "disconnect"
-    assert factory.api.mode == 5 and factory.api.fence_on
+    assert factory.api.mode == 5 and factory.api.arm.fence_on
     adapter.command(_action(1.0))
     assert _last_velocity_call(factory.api).args[0][0] == 100.0
     adapter.close()
@@ -400,14 +456,144 @@ def test_close_holds_and_disconnects() -> None:
     assert _last_velocity_call(api).args[0] == [0.0] * 6
 
 
-@pytest.mark.hardware
-def test_real_arm_zero_velocity_and_hold(xarm_ip: str) -> None:
-    """Connects to the arm at ``--xarm-ip``/``$BLENDAGGER_XARM_IP``; sends zero velocity only."""
-    zero = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0])
-    with XArmAdapter(XArmConfig(ip=xarm_ip, has_gripper=False)) as adapter:
+def test_connect_refuses_an_arm_with_other_joints() -> None:
+    factory = FakeFactory(dof=6)
+    adapter = XArmAdapter(XArmConfig(ip="10.0.0.7", dof=7, api_factory=factory))
+    with pytest.raises(AdapterFault, match=r"has 6 joints but xarm\.dof is 7; set xarm\.dof = 6"):
+        adapter.connect()
+    assert not factory.api.connected and "motion_enable" not in factory.api.call_names()
+
+
+def test_reset_reconnects_after_a_lost_link() -> None:
+    """Starting an episode is the manual reconnect: reset() tries once even with no automatic reconnects."""
+    adapter, factory = _adapter()
+    with adapter:
+        adapter.reset()
+        factory.api.drop_connection()
+        with pytest.raises(AdapterFault, match="connection is lost"):
+            adapter.observe()
         obs = adapter.reset()
+        assert len(factory.made) == 2 and adapter.connected and adapter.fault is None
         assert obs["robot0_eef_pos"].shape == (3,)
-        sent = adapter.command(zero)
-        np.testing.assert_array_equal(sent.action, zero)
-        adapter.hold()
+        adapter.command(_action(1.0))
+        assert _last_velocity_call(factory.api).args[0][0] == 100.0
+
+
+def test_reset_after_an_automatic_reconnect_continues() -> None:
+    adapter, factory = _adapter(reconnect_attempts=2, reconnect_delay_s=0.0)
+    with adapter:
+        adapter.reset()
+        factory.api.drop_connection()
+        with pytest.raises(AdapterFault, match="reconnected on attempt 1"):
+            adapter.observe()
+        adapter.reset()  # the link is back: nothing left to refuse
+        adapter.command(_action(1.0))
+        assert _last_velocity_call(factory.api).args[0][0] == 100.0
+
+
+def test_reset_says_when_every_reconnect_fails() -> None:
+    adapter, factory = _adapter(reconnect_attempts=3, reconnect_delay_s=0.0)
+    with adapter:
+        adapter.reset()
+        factory.fake_kwargs["connect_ok"] = False  # the cable is out: every new SDK object fails
+        factory.api.drop_connection()
+        with pytest.raises(AdapterFault, match=r"3 reconnect attempt\(s\) failed: cannot connect"):
+            adapter.reset()
+        assert len(factory.made) == 4  # the first, then three attempts
+
+
+def test_a_dropped_sdk_object_no_longer_reaches_the_adapter() -> None:
+    adapter, factory = _adapter()
+    with adapter:
+        adapter.reset()
+        old = factory.api
+        old.drop_connection()
+        adapter.reset()
+        assert "release_error_warn_changed_callback" in old.call_names()
+        old.raise_error(22)  # a late report from the dead object's thread
         assert adapter.fault is None
+        adapter.command(_action(0.5))
+
+
+def test_estop_button_blocks_reset_until_released() -> None:
+    adapter, factory = _adapter()
+    with adapter:
+        adapter.reset()
+        adapter.command(_action(1.0))
+        api = factory.api
+        api.press_estop_button()
+        assert "error 1" in str(adapter.fault)
+        with pytest.raises(AdapterFault, match="error 1"):
+            adapter.command(_action(1.0))
+        with pytest.raises(AdapterFault, match=r"persists after clean_error.*release the e-stop button"):
+            adapter.reset()
+        before = api.position_mm
+        api.advance(0.5)
+        np.testing.assert_array_equal(api.position_mm, before)
+        api.release_estop_button()
+        adapter.reset()
+        assert adapter.fault is None and api.state == READY
+        adapter.command(_action(1.0))
+        api.advance(TICK_S)
+        assert api.position_mm[0] > before[0]
+
+
+def test_emergency_stop_on_a_dead_link_does_not_call_the_sdk() -> None:
+    adapter, factory = _adapter()
+    with adapter:
+        adapter.reset()
+        factory.api.drop_connection()
+        adapter.emergency_stop()  # the SDK would retry set_state(4) for 3 s on a dead link
+        assert adapter.estopped and "emergency_stop" not in factory.api.call_names()
+
+
+def test_a_reply_with_an_error_code_is_a_fault() -> None:
+    adapter, factory = _adapter()
+    with adapter:
+        adapter.reset()
+        factory.api.inject_reply_code("get_position", 3)  # 3: the controller's reply timed out
+        with pytest.raises(AdapterFault, match="get_position returned code 3"):
+            adapter.observe()
+        assert adapter.fault is not None
+        with pytest.raises(AdapterFault, match="code 3"):
+            adapter.command(_action(1.0))  # stays faulted, holds
+        assert _last_velocity_call(factory.api).args[0] == [0.0] * 6
+        adapter.reset()
+        adapter.command(_action(1.0))
+        factory.api.inject_reply_code("get_err_warn_code", 3)
+        with pytest.raises(AdapterFault, match="get_err_warn_code returned code 3"):
+            adapter.reset()  # cannot tell whether the error is cleared: refuse
+
+
+def test_controller_safety_reads_back_the_fence() -> None:
+    adapter, _ = _adapter(workspace_min_m=(0.2, -0.3, 0.05), fence_margin_m=0.02)
+    with adapter:
+        safety = adapter.controller_safety()
+        assert safety.reduced_mode_on and safety.fence_on
+        assert list(safety.boundary_mm) == adapter.config.fence_boundary_mm == [670, 180, 370, -320, 520, 30]
+        assert safety.max_tcp_speed_mm_s == 200.0
+
+
+def test_controller_codes_are_described_in_words() -> None:
+    pytest.importorskip("xarm")  # the titles come from the SDK's code tables
+    adapter, factory = _adapter()
+    with adapter:
+        adapter.reset()
+        factory.api.raise_error(22)
+        assert adapter.fault == "xArm controller error 22 (Self-Collision Error)"
+
+
+def test_a_failed_reconnect_can_be_retried_once_the_cable_is_back() -> None:
+    factory = FakeArmFactory(is_radian=True)
+    adapter = XArmAdapter(XArmConfig(ip="10.0.0.7", api_factory=factory))
+    with adapter:
+        adapter.reset()
+        factory.api.drop_connection(cable_out=True)
+        for _ in range(2):
+            with pytest.raises(AdapterFault, match="1 reconnect attempt\\(s\\) failed: cannot connect"):
+                adapter.reset()
+        factory.api.restore_connection()
+        adapter.reset()
+        assert adapter.connected and factory.n_opened == 4
+        adapter.command(_action(1.0))
+        assert _last_velocity_call(factory.api).args[0][0] == 100.0

@@ -2,6 +2,8 @@
 
 ``server.lab.app`` includes :data:`LAB_ROUTERS` and keeps a ``server.lab.context.LabContext`` on
 ``app.state.lab`` (with ``app.state.auth = lab.auth``) and the station on ``app.state.station``.
+Every input is checked by the shared validators of :mod:`server.lab.api.validation`; the
+handlers of :mod:`server.lab.api.errors` answer what is left (database refusals) with a 4xx.
 """
 
 from __future__ import annotations
@@ -9,6 +11,7 @@ from __future__ import annotations
 from fastapi import APIRouter, FastAPI
 
 from server.lab.api import episodes, experiments, jobs, rounds, sessions
+from server.lab.api.errors import install_error_handlers
 
 LAB_ROUTERS: tuple[APIRouter, ...] = (
     experiments.router,
@@ -20,6 +23,8 @@ LAB_ROUTERS: tuple[APIRouter, ...] = (
 
 
 def include_lab_routers(app: FastAPI) -> None:
+    """The lab's routers and the exception handlers they rely on."""
+    install_error_handlers(app)
     for router in LAB_ROUTERS:
         app.include_router(router)
 

@@ -3,7 +3,9 @@
 Everything is read from ``request.app.state`` (set up by the app's lifespan), never from module
 globals; tests override :func:`get_optional_station` (or set ``app.state.station``). ``LabRoute`` turns
 the lab's domain errors into HTTP errors: ``NotFound`` 404, ``Conflict`` 409, other
-``LabError``\\ s 400, and answers validation errors with 422 without echoing the input.
+``LabError``\\ s 400 (a checkpoint path outside the roots, for one); as a
+:class:`~server.lab.api.validation.ValidatedRoute` it parses JSON strictly and answers validation
+errors with 422 without echoing the input.
 """
 
 from __future__ import annotations
@@ -13,13 +15,13 @@ from pathlib import Path
 from typing import Annotated, Any, Protocol
 
 from fastapi import Depends, HTTPException, Request, Response, status
-from fastapi.exceptions import RequestValidationError
-from fastapi.routing import APIRoute
 from sqlalchemy.orm import Session
 
 from server.core.episode_format import EpisodeSource
+from server.lab.api.validation import ValidatedRoute, unprocessable
 from server.lab.context import LabContext
 from server.lab.db import Conflict, LabError, NotFound
+from server.station.station import RecorderUnavailable, StationInputError
 
 
 class EpisodeSummaryLike(Protocol):
@@ -78,8 +80,8 @@ def file_path_or_404(path: str | None, what: str) -> Path:
     return Path(path)
 
 
-class LabRoute(APIRoute):
-    """An APIRoute that maps the lab's domain errors to 404 / 409 / 400."""
+class LabRoute(ValidatedRoute):
+    """A ValidatedRoute that also maps the lab's domain errors to 404 / 409 / 400."""
 
     def get_route_handler(self) -> Callable[[Request], Coroutine[Any, Any, Response]]:
         handler = super().get_route_handler()
@@ -87,10 +89,6 @@ class LabRoute(APIRoute):
         async def translated(request: Request) -> Response:
             try:
                 return await handler(request)
-            except RequestValidationError as exc:
-                # The default handler echoes the input, which fails to serialise for NaN/inf.
-                errors = [{k: e[k] for k in ("type", "loc", "msg") if k in e} for e in exc.errors()]
-                raise HTTPException(422, errors) from exc
             except NotFound as exc:
                 raise HTTPException(status.HTTP_404_NOT_FOUND, str(exc)) from exc
             except Conflict as exc:
@@ -99,3 +97,14 @@ class LabRoute(APIRoute):
                 raise HTTPException(status.HTTP_400_BAD_REQUEST, str(exc)) from exc
 
         return translated
+
+
+def station_http_error(exc: Exception) -> HTTPException:
+    """The HTTP answer to a station's refusal: 422 for a bad value (``StationInputError``), 503 while
+    the recorder cannot take an episode (``RecorderUnavailable``: retry later), 409 otherwise (a
+    call in the wrong state: busy, not started)."""
+    if isinstance(exc, StationInputError):
+        return unprocessable(("body",), str(exc))
+    if isinstance(exc, RecorderUnavailable):
+        return HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, str(exc), headers={"Retry-After": "5"})
+    return HTTPException(status.HTTP_409_CONFLICT, str(exc))

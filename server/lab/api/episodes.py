@@ -21,8 +21,10 @@ from server.lab.api.deps import (
     get_optional_station,
     get_session,
     get_station,
+    station_http_error,
 )
 from server.lab.api.schemas import EpisodeLabel, EpisodeOut, EpisodeStart
+from server.lab.api.validation import EpisodeIdPath, IdPath, IdQuery, OffsetQuery, unprocessable
 from server.lab.auth import require_staff
 from server.lab.db import (
     Conflict,
@@ -34,6 +36,7 @@ from server.lab.db import (
     fetch,
     utc_now,
 )
+from server.station.station import RecorderUnavailable, StationInputError
 
 router = APIRouter(tags=["episodes"], dependencies=[Depends(require_staff)], route_class=LabRoute)
 SessionDep = Annotated[Session, Depends(get_session)]
@@ -52,7 +55,9 @@ def _running(session: Session) -> EpisodeRow | None:
     response_model=EpisodeOut,
     status_code=status.HTTP_201_CREATED,
 )
-def start_episode(round_id: int, body: EpisodeStart, session: SessionDep, station: StationDep) -> EpisodeOut:
+def start_episode(
+    round_id: IdPath, body: EpisodeStart, session: SessionDep, station: StationDep
+) -> EpisodeOut:
     round_ = fetch(session, Round, round_id, "round")
     if round_.status not in COLLECTING_STATUSES:
         raise Conflict(f"round {round_id} is {round_.status.value}; collect in the lineage's newest round")
@@ -96,6 +101,10 @@ def start_episode(round_id: int, body: EpisodeStart, session: SessionDep, statio
             source=EpisodeSource.COLLECTION,
             metadata=metadata,
         )
+    except (StationInputError, RecorderUnavailable) as exc:  # a bad value; the recorder is down
+        session.delete(row)  # nothing was recorded
+        session.commit()
+        raise station_http_error(exc) from exc
     except (RuntimeError, ValueError) as exc:  # StationError (busy, not started, no answer), bad mode
         session.delete(row)  # nothing was recorded
         session.commit()
@@ -109,12 +118,12 @@ def start_episode(round_id: int, body: EpisodeStart, session: SessionDep, statio
 @router.get("/api/episodes", summary="List episodes, filtered", response_model=list[EpisodeOut])
 def list_episodes(
     session: SessionDep,
-    round_id: int | None = None,
+    round_id: IdQuery = None,
     status_: Annotated[EpisodeStatus | None, Query(alias="status")] = None,
     source: EpisodeSource | None = None,
     success: bool | None = None,
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,
-    offset: Annotated[int, Query(ge=0)] = 0,
+    offset: OffsetQuery = 0,
 ) -> list[EpisodeOut]:
     query = select(EpisodeRow)
     if round_id is not None:
@@ -130,12 +139,12 @@ def list_episodes(
 
 
 @router.get("/api/episodes/{episode_id}", summary="One episode", response_model=EpisodeOut)
-def get_episode(episode_id: str, session: SessionDep) -> EpisodeOut:
+def get_episode(episode_id: EpisodeIdPath, session: SessionDep) -> EpisodeOut:
     return EpisodeOut.from_row(fetch(session, EpisodeRow, episode_id, "episode"))
 
 
 @router.post("/api/episodes/{episode_id}/stop", summary="Stop the running episode", response_model=EpisodeOut)
-def stop_episode(episode_id: str, session: SessionDep, station: StationDep) -> EpisodeOut:
+def stop_episode(episode_id: EpisodeIdPath, session: SessionDep, station: StationDep) -> EpisodeOut:
     row = fetch(session, EpisodeRow, episode_id, "episode")
     if row.status != EpisodeStatus.RUNNING:
         raise Conflict(f"episode {episode_id} is {row.status.value}, not running")
@@ -145,6 +154,8 @@ def stop_episode(episode_id: str, session: SessionDep, station: StationDep) -> E
     except RuntimeError as exc:
         raise Conflict(f"the station could not stop the episode: {exc}") from exc
     row.status = EpisodeStatus.INTERRUPTED if summary.interrupted else EpisodeStatus.COMPLETE
+    if getattr(summary, "failed", False):  # the recorder failed it: n_ticks are what the file holds
+        row.status = EpisodeStatus.FAILED
     row.path = str(summary.path)
     row.n_ticks = int(summary.n_ticks)
     row.end_reason = summary.reason
@@ -164,7 +175,9 @@ def stop_episode(episode_id: str, session: SessionDep, station: StationDep) -> E
     summary="Discard an episode: excluded from training and export, its file is kept",
     response_model=EpisodeOut,
 )
-def discard_episode(episode_id: str, session: SessionDep, station: OptionalStationDep) -> EpisodeOut:
+def discard_episode(
+    episode_id: EpisodeIdPath, session: SessionDep, station: OptionalStationDep
+) -> EpisodeOut:
     row = fetch(session, EpisodeRow, episode_id, "episode")
     if row.status == EpisodeStatus.DISCARDED:
         raise Conflict(f"episode {episode_id} is already discarded")
@@ -196,14 +209,14 @@ def _station_path(station: StationControl, episode_id: str) -> str | None:
     summary="Label success and the highest subtask reached (0..n_subtasks)",
     response_model=EpisodeOut,
 )
-def label_episode(episode_id: str, body: EpisodeLabel, session: SessionDep) -> EpisodeOut:
+def label_episode(episode_id: EpisodeIdPath, body: EpisodeLabel, session: SessionDep) -> EpisodeOut:
     row = fetch(session, EpisodeRow, episode_id, "episode")
     if row.status == EpisodeStatus.RUNNING:
         raise Conflict(f"episode {episode_id} is still running; stop it before labelling")
     n_subtasks = row.round.lineage.experiment.n_subtasks if row.round is not None else None
     if n_subtasks is not None and body.highest_subtask > n_subtasks:
-        raise HTTPException(
-            422,
+        raise unprocessable(
+            ("body", "highest_subtask"),
             f"highest_subtask must be in 0..{n_subtasks} for this experiment, got {body.highest_subtask}",
         )
     row.success = body.success
@@ -218,7 +231,7 @@ def label_episode(episode_id: str, body: EpisodeLabel, session: SessionDep) -> E
     response_class=FileResponse,
     responses={200: {"content": {"application/octet-stream": {}}}},
 )
-def download_episode(episode_id: str, session: SessionDep) -> FileResponse:
+def download_episode(episode_id: EpisodeIdPath, session: SessionDep) -> FileResponse:
     row = fetch(session, EpisodeRow, episode_id, "episode")
     if row.status == EpisodeStatus.RUNNING:
         raise Conflict(f"episode {episode_id} is still being recorded; stop it first")

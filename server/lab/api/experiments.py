@@ -12,6 +12,7 @@ from sqlalchemy.orm import Session
 
 from server.lab.api.deps import LabRoute, get_lab, get_session
 from server.lab.api.schemas import ExperimentCreate, ExperimentOut, ExperimentUpdate, MethodIn
+from server.lab.api.validation import IdPath
 from server.lab.auth import require_staff
 from server.lab.context import LabContext
 from server.lab.db import Conflict, EpisodeRow, Experiment, Lineage, Round, fetch
@@ -69,7 +70,7 @@ def list_experiments(session: SessionDep) -> list[Experiment]:
 
 
 @router.get("/{experiment_id}", summary="One experiment and its lineages", response_model=ExperimentOut)
-def get_experiment(experiment_id: int, session: SessionDep) -> Experiment:
+def get_experiment(experiment_id: IdPath, session: SessionDep) -> Experiment:
     return fetch(session, Experiment, experiment_id, "experiment")
 
 
@@ -78,7 +79,7 @@ def get_experiment(experiment_id: int, session: SessionDep) -> Experiment:
     summary="Rename, replace the config, or add methods (lineages are never removed)",
     response_model=ExperimentOut,
 )
-def update_experiment(experiment_id: int, body: ExperimentUpdate, session: SessionDep) -> Experiment:
+def update_experiment(experiment_id: IdPath, body: ExperimentUpdate, session: SessionDep) -> Experiment:
     experiment = fetch(session, Experiment, experiment_id, "experiment")
     if body.name is not None and body.name != experiment.name:
         _check_name_free(session, body.name)
@@ -95,7 +96,7 @@ def update_experiment(experiment_id: int, body: ExperimentUpdate, session: Sessi
     summary="Delete an experiment that has no rounds yet (recorded data is never deleted)",
     status_code=status.HTTP_204_NO_CONTENT,
 )
-def delete_experiment(experiment_id: int, session: SessionDep) -> None:
+def delete_experiment(experiment_id: IdPath, session: SessionDep) -> None:
     experiment = fetch(session, Experiment, experiment_id, "experiment")
     n_rounds = session.scalar(
         select(func.count(Round.id)).join(Lineage).where(Lineage.experiment_id == experiment_id)
@@ -113,7 +114,7 @@ def delete_experiment(experiment_id: int, session: SessionDep) -> None:
     responses={200: {"content": {"application/x-hdf5": {}}}},
 )
 def export_experiment(
-    experiment_id: int, session: SessionDep, lab: LabDep, include_evaluation: bool = False
+    experiment_id: IdPath, session: SessionDep, lab: LabDep, include_evaluation: bool = False
 ) -> FileResponse:
     experiment = fetch(session, Experiment, experiment_id, "experiment")
     rows = list(

@@ -11,6 +11,7 @@ from sqlalchemy.orm import Session
 
 from server.lab.api.deps import LabRoute, get_session
 from server.lab.api.schemas import JobOut
+from server.lab.api.validation import IdPath, IdQuery
 from server.lab.auth import require_staff
 from server.lab.db import Job, JobKind, JobStatus, fetch
 
@@ -26,7 +27,7 @@ def list_jobs(
     session: SessionDep,
     kind: JobKind | None = None,
     status: JobStatus | None = None,
-    round_id: int | None = None,
+    round_id: IdQuery = None,
     limit: Annotated[int, Query(ge=1, le=500)] = 50,
 ) -> list[Job]:
     query = select(Job)
@@ -42,7 +43,7 @@ def list_jobs(
 @router.get(
     "/{job_id}", summary="One job: status, progress in [0, 1], message, result", response_model=JobOut
 )
-def get_job(job_id: int, session: SessionDep) -> Job:
+def get_job(job_id: IdPath, session: SessionDep) -> Job:
     return fetch(session, Job, job_id, "job")
 
 
@@ -52,7 +53,7 @@ def get_job(job_id: int, session: SessionDep) -> Job:
     response_class=PlainTextResponse,
     responses={200: {"content": {"text/plain": {}}}},
 )
-def get_job_log(job_id: int, session: SessionDep) -> PlainTextResponse:
+def get_job_log(job_id: IdPath, session: SessionDep) -> PlainTextResponse:
     job = fetch(session, Job, job_id, "job")
     try:
         with open(job.log_path, "rb") as file:

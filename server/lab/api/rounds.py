@@ -27,7 +27,9 @@ from server.lab.api.schemas import (
     RoundDetail,
     RoundOut,
 )
+from server.lab.api.validation import IdPath, unprocessable
 from server.lab.auth import require_staff
+from server.lab.checkpoint_roots import confine_checkpoint_path
 from server.lab.context import LabContext
 from server.lab.db import Checkpoint, CheckpointKind, Conflict, Job, Lineage, Round, RoundStatus, fetch
 from server.lab.export_hdf5 import export_episode_rows
@@ -43,12 +45,14 @@ LabDep = Annotated[LabContext, Depends(get_lab)]
 
 @router.post(
     "/api/checkpoints",
-    summary="Register a base checkpoint (a path on the worker's machine)",
+    summary="Register a base checkpoint (a path on the worker's machine, under a checkpoint root)",
     response_model=CheckpointOut,
     status_code=status.HTTP_201_CREATED,
+    responses={400: {"description": "the path is outside every checkpoint root"}},
 )
-def register_checkpoint(body: CheckpointCreate, session: SessionDep) -> Checkpoint:
-    checkpoint = Checkpoint(path=body.path, kind=CheckpointKind.BASE, metrics=body.metrics)
+def register_checkpoint(body: CheckpointCreate, session: SessionDep, lab: LabDep) -> Checkpoint:
+    path = confine_checkpoint_path(body.path, lab.config.checkpoint_root_dirs)
+    checkpoint = Checkpoint(path=str(path), kind=CheckpointKind.BASE, metrics=body.metrics)
     session.add(checkpoint)
     session.commit()
     return checkpoint
@@ -60,7 +64,7 @@ def list_checkpoints(session: SessionDep) -> list[Checkpoint]:
 
 
 @router.get("/api/checkpoints/{checkpoint_id}", summary="One checkpoint", response_model=CheckpointOut)
-def get_checkpoint(checkpoint_id: int, session: SessionDep) -> Checkpoint:
+def get_checkpoint(checkpoint_id: IdPath, session: SessionDep) -> Checkpoint:
     return fetch(session, Checkpoint, checkpoint_id, "checkpoint")
 
 
@@ -70,7 +74,9 @@ def get_checkpoint(checkpoint_id: int, session: SessionDep) -> Checkpoint:
     response_model=JobOut,
     status_code=status.HTTP_202_ACCEPTED,
 )
-def evaluate_checkpoint(checkpoint_id: int, body: EvaluationRequest, session: SessionDep, lab: LabDep) -> Job:
+def evaluate_checkpoint(
+    checkpoint_id: IdPath, body: EvaluationRequest, session: SessionDep, lab: LabDep
+) -> Job:
     checkpoint = fetch(session, Checkpoint, checkpoint_id, "checkpoint")
     task = body.task
     if body.round_id is not None:
@@ -81,7 +87,7 @@ def evaluate_checkpoint(checkpoint_id: int, body: EvaluationRequest, session: Se
             )
         task = task or round_.lineage.experiment.task
     if task is None:
-        raise HTTPException(422, "name the task (or a round_id) to evaluate on")
+        raise unprocessable(("body", "task"), "name the task (or a round_id) to evaluate on")
     return _evaluate(lab, session, checkpoint, body, task, body.round_id)
 
 
@@ -91,19 +97,18 @@ def evaluate_checkpoint(checkpoint_id: int, body: EvaluationRequest, session: Se
     response_model=CheckpointLoaded,
     responses={502: {"description": "the worker refused or could not be reached"}},
 )
-def load_checkpoint_into_worker(checkpoint_id: int, session: SessionDep, lab: LabDep) -> CheckpointLoaded:
+def load_checkpoint_into_worker(checkpoint_id: IdPath, session: SessionDep, lab: LabDep) -> CheckpointLoaded:
     checkpoint = fetch(session, Checkpoint, checkpoint_id, "checkpoint")
     if lab.checkpoint_loader is None:
         raise HTTPException(503, "no policy worker is configured on this server")
     running = running_episode_id(lab.db)
     if running is not None:
         raise Conflict(f"episode {running} is running; load the checkpoint between episodes")
+    path = str(confine_checkpoint_path(checkpoint.path, lab.config.checkpoint_root_dirs))
     try:
-        detail = lab.checkpoint_loader.load(checkpoint.path)
+        detail = lab.checkpoint_loader.load(path)
     except Exception as exc:
-        raise HTTPException(
-            502, f"the worker did not load {checkpoint.path}: {type(exc).__name__}: {exc}"
-        ) from exc
+        raise HTTPException(502, f"the worker did not load {path}: {type(exc).__name__}: {exc}") from exc
     return CheckpointLoaded(checkpoint=CheckpointOut.model_validate(checkpoint), worker_detail=detail)
 
 
@@ -113,7 +118,7 @@ def load_checkpoint_into_worker(checkpoint_id: int, session: SessionDep, lab: La
 @router.get(
     "/api/lineages/{lineage_id}/rounds", summary="A lineage's rounds, in order", response_model=list[RoundOut]
 )
-def list_rounds(lineage_id: int, session: SessionDep) -> list[Round]:
+def list_rounds(lineage_id: IdPath, session: SessionDep) -> list[Round]:
     return list(fetch(session, Lineage, lineage_id, "lineage").rounds)
 
 
@@ -123,7 +128,7 @@ def list_rounds(lineage_id: int, session: SessionDep) -> list[Round]:
     response_model=RoundOut,
     status_code=status.HTTP_201_CREATED,
 )
-def create_round(lineage_id: int, body: RoundCreate, session: SessionDep) -> Round:
+def create_round(lineage_id: IdPath, body: RoundCreate, session: SessionDep) -> Round:
     lineage = fetch(session, Lineage, lineage_id, "lineage")
     previous = lineage.rounds[-1] if lineage.rounds else None
     if previous is not None and previous.status != RoundStatus.TRAINED:
@@ -136,8 +141,8 @@ def create_round(lineage_id: int, body: RoundCreate, session: SessionDep) -> Rou
     elif previous is not None and previous.checkpoint_out_id is not None:
         checkpoint_in_id = previous.checkpoint_out_id
     else:
-        raise HTTPException(
-            422,
+        raise unprocessable(
+            ("body", "checkpoint_in_id"),
             "round 0 needs checkpoint_in_id (register a base checkpoint with POST /api/checkpoints)",
         )
     round_ = Round(lineage_id=lineage.id, index=len(lineage.rounds), checkpoint_in_id=checkpoint_in_id)
@@ -151,7 +156,7 @@ def create_round(lineage_id: int, body: RoundCreate, session: SessionDep) -> Rou
     summary="A round with its episodes, fine-tune job, checkpoints and evaluation results",
     response_model=RoundDetail,
 )
-def get_round(round_id: int, session: SessionDep) -> RoundDetail:
+def get_round(round_id: IdPath, session: SessionDep) -> RoundDetail:
     round_ = fetch(session, Round, round_id, "round")
     job = session.get(Job, round_.fine_tune_job_id) if round_.fine_tune_job_id is not None else None
     checkpoint_out = session.get(Checkpoint, round_.checkpoint_out_id) if round_.checkpoint_out_id else None
@@ -174,7 +179,7 @@ def get_round(round_id: int, session: SessionDep) -> RoundDetail:
     response_model=JobOut,
     status_code=status.HTTP_202_ACCEPTED,
 )
-def fine_tune_round(round_id: int, body: FineTuneRequest, session: SessionDep, lab: LabDep) -> Job:
+def fine_tune_round(round_id: IdPath, body: FineTuneRequest, session: SessionDep, lab: LabDep) -> Job:
     round_ = fetch(session, Round, round_id, "round")
     job_id = start_fine_tune(lab, session, round_, num_steps=body.num_steps, hot_load=body.hot_load)
     job = fetch(session, Job, job_id, "job")
@@ -188,7 +193,7 @@ def fine_tune_round(round_id: int, body: FineTuneRequest, session: SessionDep, l
     response_model=JobOut,
     status_code=status.HTTP_202_ACCEPTED,
 )
-def evaluate_round(round_id: int, body: EvaluationRequest, session: SessionDep, lab: LabDep) -> Job:
+def evaluate_round(round_id: IdPath, body: EvaluationRequest, session: SessionDep, lab: LabDep) -> Job:
     round_ = fetch(session, Round, round_id, "round")
     if round_.checkpoint_out_id is None:
         raise Conflict(f"round {round_id} has no checkpoint out yet; fine-tune it first")
@@ -203,7 +208,7 @@ def evaluate_round(round_id: int, body: EvaluationRequest, session: SessionDep, 
     responses={200: {"content": {"application/x-hdf5": {}}}},
 )
 def export_round(
-    round_id: int, session: SessionDep, lab: LabDep, include_evaluation: bool = False
+    round_id: IdPath, session: SessionDep, lab: LabDep, include_evaluation: bool = False
 ) -> FileResponse:
     round_ = fetch(session, Round, round_id, "round")
     lineage = round_.lineage

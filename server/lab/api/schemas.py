@@ -2,42 +2,27 @@
 
 from __future__ import annotations
 
-import json
-import math
 from datetime import datetime
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Any, Literal
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from server.core.arbitration import MODE_FROM_NAME
+from server.lab.api.validation import (
+    SEED_MAX,
+    CheckpointPathText,
+    Extras,
+    Label,
+    ModeName,
+    Name,
+    RowId,
+    Seed,
+    SessionId,
+    StationName,
+)
 from server.lab.auth import MAX_OPERATOR_TTL_S
 from server.lab.db import CheckpointKind, EpisodeRow, EpisodeStatus, JobKind, JobStatus, RoundStatus
-
-Name = Field(min_length=1, max_length=200)
-MAX_EXTRAS_BYTES = 64 * 1024
-
-
-def _finite_json(value: object, where: str = "value") -> None:
-    if isinstance(value, float) and not math.isfinite(value):
-        raise ValueError(f"{where} is {value}; only finite numbers are accepted")
-    if isinstance(value, dict):
-        for key, item in value.items():
-            _finite_json(item, f"{where}.{key}")
-    elif isinstance(value, list):
-        for index, item in enumerate(value):
-            _finite_json(item, f"{where}[{index}]")
-
-
-def _checked_extras(value: dict[str, Any]) -> dict[str, Any]:
-    """Free-form JSON: finite numbers only (NaN is not JSON) and at most 64 KiB."""
-    _finite_json(value)
-    if len(json.dumps(value)) > MAX_EXTRAS_BYTES:
-        raise ValueError(f"at most {MAX_EXTRAS_BYTES} bytes of JSON")
-    return value
-
-
-Extras = Annotated[dict[str, Any], AfterValidator(_checked_extras)]
 
 
 class _Out(BaseModel):
@@ -45,7 +30,9 @@ class _Out(BaseModel):
 
 
 class _In(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    """A request body: unknown fields and non-finite floats are refused (server.lab.api.validation)."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
 # ----------------------------------------------------------------------------- experiments
@@ -54,7 +41,7 @@ class _In(BaseModel):
 class MethodIn(_In):
     """One lineage: an arbitration mode (``server.core.arbitration.MODE_FROM_NAME``) and a training target."""
 
-    mode: str = Field(examples=["blendagger", "hg_dagger", "without_uncertainty"])
+    mode: ModeName = Field(examples=["blendagger", "hg_dagger", "without_uncertainty"])
     training_target: Literal["blended", "human"] = "blended"
 
     @field_validator("mode")
@@ -75,8 +62,8 @@ def _unique_methods(methods: list[MethodIn]) -> list[MethodIn]:
 
 
 class ExperimentCreate(_In):
-    name: str = Name
-    task: str = Field(min_length=1, max_length=200, examples=["Lift"])
+    name: Name
+    task: Name = Field(examples=["Lift"])
     n_subtasks: int = Field(default=1, ge=1, le=50, description="labels range over 0..n_subtasks")
     config: Extras = Field(default_factory=dict, description='extras, e.g. {"demo_dirs": [...]}')
     methods: list[MethodIn] = Field(min_length=1, max_length=32)
@@ -88,7 +75,7 @@ class ExperimentCreate(_In):
 
 
 class ExperimentUpdate(_In):
-    name: str | None = Field(default=None, min_length=1, max_length=200)
+    name: Name | None = None
     config: Extras | None = None
     add_methods: list[MethodIn] = Field(default_factory=list, max_length=32)
 
@@ -121,7 +108,10 @@ class ExperimentOut(_Out):
 class CheckpointCreate(_In):
     """Register a base checkpoint (fine-tuned ones are recorded by their job)."""
 
-    path: str = Field(min_length=1, max_length=1024)
+    path: CheckpointPathText = Field(
+        description="under a checkpoint root (LabConfig.checkpoint_roots); a relative path is taken "
+        "relative to the first root; stored resolved and absolute"
+    )
     metrics: Extras = Field(default_factory=dict)
 
 
@@ -147,7 +137,9 @@ class JobOut(_Out):
     kind: JobKind
     status: JobStatus
     progress: float = Field(ge=0.0, le=1.0)
-    message: str
+    message: str = Field(
+        description="the latest progress line; a fine-tune: 'training step 12/40: loss 0.0412, 850 samples/s'"
+    )
     params: dict[str, Any]
     result: dict[str, Any] | None
     round_id: int | None
@@ -161,7 +153,7 @@ class JobOut(_Out):
 
 
 class RoundCreate(_In):
-    checkpoint_in_id: int | None = Field(
+    checkpoint_in_id: RowId | None = Field(
         default=None, description="required for round 0; later rounds default to the previous checkpoint out"
     )
 
@@ -209,8 +201,8 @@ class RoundDetail(RoundOut):
 
 
 class EpisodeStart(_In):
-    seed: int | None = Field(default=None, ge=0, le=2**31 - 1)
-    operator_session_id: str | None = Field(default=None, max_length=32)
+    seed: Seed | None = None
+    operator_session_id: SessionId | None = None
     metadata: Extras = Field(default_factory=dict, description="extras for the episode file's header")
 
 
@@ -226,19 +218,25 @@ class FineTuneRequest(_In):
 
 class EvaluationRequest(_In):
     n_rollouts: int = Field(default=10, ge=1, le=1000)
-    seed: int = Field(default=0, ge=0, le=2**31 - 1, description="rollout i uses seed + i")
+    seed: Seed = Field(default=0, description="rollout i uses seed + i (all must be <= 2**32-1)")
     max_ticks: int = Field(default=600, ge=1, le=100_000)
-    task: str | None = Field(default=None, max_length=200, description="default: the experiment's task")
-    round_id: int | None = Field(default=None, description="store the results on this round too")
+    task: Name | None = Field(default=None, description="default: the experiment's task")
+    round_id: RowId | None = Field(default=None, description="store the results on this round too")
+
+    @model_validator(mode="after")
+    def _seeds_fit(self) -> EvaluationRequest:
+        if self.seed + self.n_rollouts - 1 > SEED_MAX:
+            raise ValueError(f"seed + n_rollouts - 1 must be <= {SEED_MAX} (rollout i uses seed + i)")
+        return self
 
 
 # ----------------------------------------------------------------------------- operator sessions
 
 
 class SessionCreate(_In):
-    station: str | None = Field(default=None, max_length=100, description="default: this server's station")
+    station: StationName | None = Field(default=None, description="default: this server's station")
     ttl_s: float = Field(default=3600.0, gt=0.0, le=MAX_OPERATOR_TTL_S, description="lifetime in seconds")
-    label: str = Field(default="", max_length=200, examples=["participant P07"])
+    label: Label = Field(default="", examples=["participant P07"])
 
 
 class SessionOut(_Out):

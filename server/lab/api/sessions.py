@@ -10,6 +10,7 @@ from sqlalchemy.orm import Session
 
 from server.lab.api.deps import LabRoute, get_lab, get_session
 from server.lab.api.schemas import SessionCreate, SessionCreated, SessionOut
+from server.lab.api.validation import SessionIdPath
 from server.lab.auth import require_staff
 from server.lab.context import LabContext
 from server.lab.db import OperatorSession, fetch
@@ -59,7 +60,7 @@ def list_sessions(session: SessionDep, lab: LabDep, active_only: bool = False) -
 
 
 @router.get("/{session_id}", summary="One operator session", response_model=SessionOut)
-def get_session_link(session_id: str, session: SessionDep, lab: LabDep) -> SessionOut:
+def get_session_link(session_id: SessionIdPath, session: SessionDep, lab: LabDep) -> SessionOut:
     return _out(lab, fetch(session, OperatorSession, session_id, "operator session"))
 
 
@@ -68,5 +69,5 @@ def get_session_link(session_id: str, session: SessionDep, lab: LabDep) -> Sessi
     summary="Revoke an operator session now (idempotent); its token stops working",
     response_model=SessionOut,
 )
-def revoke_session(session_id: str, lab: LabDep) -> SessionOut:
+def revoke_session(session_id: SessionIdPath, lab: LabDep) -> SessionOut:
     return _out(lab, lab.auth.revoke(session_id))

@@ -2,7 +2,9 @@
 
 ``/healthz``, ``/metrics`` and ``/api/scene-view`` are open (probes, scrapers, the page);
 everything under ``/api/station`` needs the staff token (``server.lab.auth.require_staff``: 401
-without a token, 403 for an operator token). Handlers never touch the robot: they call the
+without a token, 403 for an operator token). Bodies are validated like the lab's
+(``server.lab.api.validation``: strict JSON, episode ids, seeds, metadata), so a malformed
+request is a 422 and never reaches the recorder. Handlers never touch the robot: they call the
 station, whose blocking methods run in the thread pool (FastAPI runs plain ``def`` handlers
 there), and the loop carries them out.
 """
@@ -15,15 +17,22 @@ import time
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, HTTPException, Request, Response, status
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, ConfigDict, Field
 
 from server.core.arbitration import MODE_FROM_NAME, ArbitrationError
 from server.core.episode_format import EpisodeSource
+from server.lab.api.deps import station_http_error
+from server.lab.api.validation import EpisodeId, Extras, ModeName, Name, Reason, Seed, ValidatedRoute
 from server.lab.auth import require_staff
 from server.station.station import Station, StationError
 
-router = APIRouter()
-staff = APIRouter(prefix="/api/station", tags=["station"], dependencies=[Depends(require_staff)])
+router = APIRouter(route_class=ValidatedRoute)
+staff = APIRouter(
+    prefix="/api/station",
+    tags=["station"],
+    dependencies=[Depends(require_staff)],
+    route_class=ValidatedRoute,
+)
 
 
 def get_station(request: Request) -> Station:
@@ -36,20 +45,24 @@ def get_station(request: Request) -> Station:
 StationDep = Annotated[Station, Depends(get_station)]
 
 
-class ModeIn(BaseModel):
-    mode: str = Field(description="one of: " + ", ".join(sorted(MODE_FROM_NAME)))
+class _In(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
 
-class EpisodeStartIn(BaseModel):
-    episode_id: str | None = Field(None, description="a unique file-name-safe id; generated if omitted")
-    task: str | None = None
-    seed: int | None = None
+class ModeIn(_In):
+    mode: ModeName = Field(description="one of: " + ", ".join(sorted(MODE_FROM_NAME)))
+
+
+class EpisodeStartIn(_In):
+    episode_id: EpisodeId | None = Field(None, description="a unique file-name-safe id; generated if omitted")
+    task: Name | None = None
+    seed: Seed | None = None
     source: EpisodeSource = EpisodeSource.COLLECTION
-    metadata: dict[str, Any] = Field(default_factory=dict)
+    metadata: Extras = Field(default_factory=dict, description="extras for the episode file's header")
 
 
-class EpisodeStopIn(BaseModel):
-    reason: str = "stopped"
+class EpisodeStopIn(_In):
+    reason: Reason = "stopped"
 
 
 class EpisodeSummaryOut(BaseModel):
@@ -65,35 +78,27 @@ class EpisodeSummaryOut(BaseModel):
 
 
 def _conflict(exc: Exception) -> HTTPException:
-    return HTTPException(status.HTTP_409_CONFLICT, str(exc))
+    return station_http_error(exc)
 
 
-@router.get("/healthz", tags=["station"], summary="Liveness: the control loop is ticking")
+@router.get(
+    "/healthz",
+    tags=["station"],
+    summary="Health: 200 ok, or 503 degraded with reasons (loop, policy worker, recorder, disk)",
+)
 def healthz(request: Request, response: Response) -> dict[str, Any]:
     station: Station | None = getattr(request.app.state, "station", None)
     if station is None:
         response.status_code = status.HTTP_503_SERVICE_UNAVAILABLE
         return {"status": "starting"}
     try:
-        snapshot = station.snapshot()
+        report = station.health()  # loop, policy worker, recorder and disk (server.station.health)
     except StationError:
         response.status_code = status.HTTP_503_SERVICE_UNAVAILABLE
         return {"status": "starting"}
-    age_s = time.time() - snapshot.server_time_ms / 1000.0
-    alive = station.loop_alive and age_s < 1.0
-    if not alive:
+    if not report.ok:
         response.status_code = status.HTTP_503_SERVICE_UNAVAILABLE
-    return {
-        "status": "ok" if alive else "stalled",
-        "tick": snapshot.tick,
-        "snapshot_age_s": round(age_s, 4),
-        "episode_state": snapshot.episode_state,
-        "mode": snapshot.mode,
-        "policy_connected": station.broker.connected,
-        "holding": snapshot.holding,
-        "hold_reason": snapshot.hold_reason,
-        "overruns": snapshot.overruns,
-    }
+    return report.as_json()
 
 
 @router.get("/metrics", tags=["station"], summary="Prometheus metrics")

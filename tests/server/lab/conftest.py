@@ -25,6 +25,8 @@ def lab_config(tmp_path: Path) -> LabConfig:
         fine_tune_target=f"{TARGETS}:fake_fine_tune",
         evaluate_target=f"{TARGETS}:fake_evaluate",
         job_idle_priority=False,  # this CI machine is oversubscribed: SCHED_IDLE jobs could starve
+        # tests train their base checkpoints under tmp_path; the default root comes first
+        checkpoint_roots=(tmp_path / "var" / "checkpoints", tmp_path),
     )
 
 
@@ -90,7 +92,7 @@ def new_round(
         ),
         201,
     )
-    checkpoint = ok(client.post("/api/checkpoints", json={"path": "/ckpt/base"}), 201)
+    checkpoint = ok(client.post("/api/checkpoints", json={"path": "base"}), 201)
     lineage = experiment["lineages"][0]
     round_ = ok(
         client.post(f"/api/lineages/{lineage['id']}/rounds", json={"checkpoint_in_id": checkpoint["id"]}), 201

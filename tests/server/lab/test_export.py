@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import io
 import json
+import time
 from pathlib import Path
 
 import h5py
@@ -11,7 +13,10 @@ import pytest
 from fastapi.testclient import TestClient
 
 from server.core.episode_format import COLUMN_NAMES, EpisodeSource, read_episode
+from server.lab.context import LabContext
+from server.lab.db import EpisodeRow, EpisodeStatus, Round, fetch
 from server.lab.export_hdf5 import EpisodeLabels, ExportError, export_episodes
+from server.lab.round_jobs import aggregated_episodes
 from tests.server.lab.conftest import collect, new_round, ok
 from tests.server.lab.standins import StandInStation, write_synthetic_episode
 
@@ -91,6 +96,30 @@ def test_export_round_and_experiment_over_rest(
     with h5py.File(local, "r") as file:
         assert file["data"].attrs["n_demos"] == 2 and file["data"].attrs["experiment"] == "exp"
     assert client.get("/api/rounds/999/export.hdf5").status_code == 404
+
+
+def test_a_failed_episode_is_exported_and_trained_on(
+    client: TestClient, station: StandInStation, lab: LabContext
+) -> None:
+    """An episode the recorder stopped keeps every tick written before the failure: nothing
+    recorded is lost from the export or from the next fine-tune's data."""
+    setup = new_round(client)
+    round_id = setup["round"]["id"]
+    episodes = collect(client, round_id, 2)
+    deadline = time.monotonic() + 10.0  # the indexer thread applies the station's stop events
+    while any(client.get(f"/api/episodes/{e['id']}").json()["status"] != "complete" for e in episodes):
+        assert time.monotonic() < deadline, "episode rows never completed"
+        time.sleep(0.02)
+    with lab.db.transaction() as session:
+        fetch(session, EpisodeRow, episodes[1]["id"], "episode").status = EpisodeStatus.FAILED
+    with lab.db.transaction() as session:
+        trained = {row.id for row in aggregated_episodes(session, fetch(session, Round, round_id, "round"))}
+    assert trained == {episodes[0]["id"], episodes[1]["id"]}
+    response = client.get(f"/api/rounds/{round_id}/export.hdf5")
+    assert response.status_code == 200
+    with h5py.File(io.BytesIO(response.content), "r") as file:
+        assert sorted(file["data"]) == ["demo_0", "demo_1"]
+        assert file["data"]["demo_1"].attrs["status"] == "failed"
 
 
 def test_export_refuses_nothing_and_missing_files(tmp_path: Path) -> None:

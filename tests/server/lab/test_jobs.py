@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import asyncio
 import os
 import threading
 import time
@@ -14,11 +13,11 @@ import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import select
 
-from server.core.protocol import Ack, ErrorCode, ErrorMessage, LoadRequest, ServerMetadata, decode, encode
 from server.lab.context import LabContext
 from server.lab.db import Database, Job, JobKind, JobStatus, default_database_url, fetch
 from server.lab.jobs import JobContext, JobFailed, JobRunner, run_in_subprocess
 from server.lab.worker_loader import WorkerCheckpointLoader
+from tests.fuzz.scripted_worker import LoadOnlyWorker
 from tests.server.lab.conftest import TARGETS, collect, new_round, ok
 from tests.server.lab.standins import write_synthetic_episode
 
@@ -265,62 +264,16 @@ def test_evaluation_jobs(client: TestClient) -> None:
     )
 
 
-class _ScriptedWorker:
-    """A real websocket server speaking the worker protocol: metadata first, then Ack or Error."""
-
-    def __init__(self, refuse: bool = False) -> None:
-        self.refuse = refuse
-        self.loaded: list[str] = []
-        self.port = 0
-        self._ready = threading.Event()
-        self._stop: asyncio.Future[None] | None = None
-        self._loop: asyncio.AbstractEventLoop | None = None
-        self._thread = threading.Thread(target=lambda: asyncio.run(self._main()), daemon=True)
-
-    async def _handle(self, ws: Any) -> None:
-        await ws.send(encode(ServerMetadata("p", "base", 7, 16, 8, 2, {"x": (3,)})))
-        async for frame in ws:
-            request = decode(frame)
-            assert isinstance(request, LoadRequest)
-            if self.refuse:
-                await ws.send(
-                    encode(ErrorMessage(ErrorCode.BAD_REQUEST, "no checkpoint there", request.request_id))
-                )
-            else:
-                self.loaded.append(request.checkpoint_path)
-                await ws.send(encode(Ack(request.request_id, detail="ckpt-new")))
-
-    async def _main(self) -> None:
-        from websockets.asyncio.server import serve
-
-        self._loop = asyncio.get_running_loop()
-        self._stop = self._loop.create_future()
-        async with serve(self._handle, "127.0.0.1", 0) as server:
-            self.port = next(iter(server.sockets)).getsockname()[1]
-            self._ready.set()
-            await self._stop
-
-    def __enter__(self) -> _ScriptedWorker:
-        self._thread.start()
-        self._ready.wait(10)
-        return self
-
-    def __exit__(self, *_: object) -> None:
-        assert self._loop is not None and self._stop is not None
-        self._loop.call_soon_threadsafe(self._stop.set_result, None)
-        self._thread.join(10)
-
-
 def test_worker_checkpoint_loader() -> None:
-    with _ScriptedWorker() as worker:
+    with LoadOnlyWorker(detail="ckpt-new") as worker:
         assert WorkerCheckpointLoader(f"ws://127.0.0.1:{worker.port}").load("/ckpt/r1") == "ckpt-new"
         assert worker.loaded == ["/ckpt/r1"]
-    with _ScriptedWorker(refuse=True) as worker, pytest.raises(Exception, match="no checkpoint there"):
+    with LoadOnlyWorker(refuse=True) as worker, pytest.raises(Exception, match="no checkpoint there"):
         WorkerCheckpointLoader(f"ws://127.0.0.1:{worker.port}", timeout_s=5).load("/missing")
 
 
 def test_fine_tune_hot_loads_into_the_worker(client: TestClient, lab: LabContext) -> None:
-    with _ScriptedWorker() as worker:
+    with LoadOnlyWorker(detail="ckpt-new") as worker:
         lab.checkpoint_loader = WorkerCheckpointLoader(f"ws://127.0.0.1:{worker.port}", timeout_s=10)
         round_id = new_round(client)["round"]["id"]
         collect(client, round_id, 1)
@@ -395,7 +348,7 @@ def test_hot_load_waits_for_the_running_episode_and_manual_load(
     checkpoint_id = ok(client.get(f"/api/rounds/{round_id}"))["checkpoint_in_id"]
     assert client.post(f"/api/checkpoints/{checkpoint_id}/load").status_code == 503  # no worker
     collect(client, round_id, 1)
-    with _ScriptedWorker() as worker:
+    with LoadOnlyWorker(detail="ckpt-new") as worker:
         lab.checkpoint_loader = WorkerCheckpointLoader(f"ws://127.0.0.1:{worker.port}", timeout_s=10)
         lab.config = replace(lab_config, hot_load_wait_s=0.5)
         # an episode of another lineage runs through the whole fine-tune: the load is deferred

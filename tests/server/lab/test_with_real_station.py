@@ -66,7 +66,7 @@ def test_collect_label_and_export_on_a_real_station(real: tuple[TestClient, Stat
         ),
         201,
     )
-    checkpoint = ok(client.post("/api/checkpoints", json={"path": "/ckpt/base"}), 201)
+    checkpoint = ok(client.post("/api/checkpoints", json={"path": "base"}), 201)
     lineage_id = experiment["lineages"][0]["id"]
     round_ = ok(
         client.post(f"/api/lineages/{lineage_id}/rounds", json={"checkpoint_in_id": checkpoint["id"]}), 201

@@ -1,13 +1,15 @@
-// The operator page: wires devices, the websocket, the live display and the 3D view.
+// The operator page: wires devices, the websocket, the live display, the cameras and the 3D view.
 
 import { AlphaHistory, drawAlphaChart, holdBanner, updateAlphaBars } from "./display.js";
-import { GamepadSource, KeyboardSource, SpaceMouseSource } from "./devices.js";
+import { CameraPanel } from "./cameras.js";
+import { GamepadSource, KeyboardSource, SpaceMouseSource, XrControllerSource } from "./devices.js";
 import { AXES, combineTwists, normaliseSettings, shapeTwist } from "./input.js";
 import { OperatorLink } from "./connection.js";
 
 const SETTINGS_KEY = "blendagger.inputSettings.v1";
 const INPUT_RATE_HZ = 60;
 const PING_PERIOD_MS = 1000;
+const CAMERA_BADGE_PERIOD_MS = 100; // camera ages and STALE counters tick on the page at 10 Hz
 const CLAIM_GRACE_MS = 1500;
 
 const $ = (id) => document.getElementById(id);
@@ -53,13 +55,17 @@ const link = new OperatorLink(wsUrl, {
 const spaceMouse = new SpaceMouseSource(() => settings.spacemouseFullScale);
 const gamepad = new GamepadSource();
 const keyboard = new KeyboardSource(globalThis, () => sendZeroNow());
+const xr = new XrControllerSource(() => settings, () => renderDevices());
+let xrError = ""; // why the last VR start failed, shown until the next start
 
 function controlling() {
   return Boolean(lastState && lastState.you_control) || performance.now() - claimSentAtMs < CLAIM_GRACE_MS;
 }
 
-function currentCommand() {
-  const sources = [spaceMouse.command(), gamepad.command(), keyboard.command(settings.keyboardLevel)];
+/** The page's devices count while it has focus; a VR controller while its XR session is shown. */
+function currentCommand(pageFocused) {
+  const sources = pageFocused ? [spaceMouse.command(), gamepad.command(), keyboard.command(settings.keyboardLevel)] : [];
+  if (xr.visible) sources.push(xr.command());
   const twist = shapeTwist(combineTwists(sources.map((s) => s.twist)), settings);
   const gripperSource = sources.find((s) => s.gripperActive);
   return {
@@ -74,7 +80,7 @@ function focused() {
 }
 
 function tick() {
-  const cmd = focused() ? currentCommand() : { twist: [0, 0, 0, 0, 0, 0], gripper: 0, gripperActive: false };
+  const cmd = currentCommand(focused());
   lastCommand = cmd;
   if (link.open && controlling()) link.sendInput(cmd);
   renderDevices();
@@ -144,6 +150,9 @@ function renderDevices() {
   );
   setText("dev-command", lastCommand.twist.map((v, i) => `${AXES[i]} ${v.toFixed(2)}`).join("  "));
   setText("dev-gripper", lastCommand.gripperActive ? (lastCommand.gripper > 0 ? "closing" : "opening") : "–");
+  const xrIdle = xrError ? `could not start: ${xrError}` : "not started";
+  setText("dev-xr", XrControllerSource.supported ? xr.name || xrIdle : "WebXR not available (needs HTTPS or localhost)");
+  setText("btn-xr", xr.session ? "Stop VR" : "Start VR controller…");
   setText("val-sent", String(link.framesSent));
 }
 
@@ -193,12 +202,15 @@ function buildSettingsForm() {
   row("deadzone", "deadzone", null, 0, 0.9, 0.01);
   row("key deflection", "keyboardLevel", null, 0, 1, 0.05);
   row("SpaceMouse full scale", "spacemouseFullScale", null, 1, 32767, 10);
+  row("VR full scale (m)", "xrFullScaleM", null, 0.01, 1, 0.01);
+  row("VR full scale (rad)", "xrFullScaleRad", null, 0.05, 3.14, 0.05);
   AXES.forEach((axis, i) => row(`sensitivity ${axis}`, "sensitivity", i, 0, 4, 0.1));
 }
 
 // ------------------------------------------------------------------------------- 3D view
 
 const DEFAULT_SCENE_PORT = 8081; // server.station.settings.ServerSettings.scene_view_port
+let sceneNote = ""; // what the station's 3D view does not draw (e.g. no arm model offline)
 
 /**
  * Where the viser 3D view is served, in order: the page's `?scene=` parameter (`off`: none), a
@@ -215,6 +227,7 @@ async function sceneUrl() {
     const response = await fetch("/api/scene-view", { headers: { Accept: "application/json" } });
     if (response.ok) {
       const info = await response.json();
+      sceneNote = typeof info.note === "string" ? info.note.replace(/\*\*/g, "") : "";
       if (info.port) return onThisHost(info.port);
       if (info.url) return info.url;
       return null;
@@ -237,7 +250,21 @@ async function mountScene() {
   }
   frame.src = url;
   frame.hidden = false;
-  setText("scene-status", "");
+  setText("scene-status", sceneNote);
+}
+
+// ------------------------------------------------------------------------------- cameras
+
+function mountCameras() {
+  const url = `${wsScheme}//${location.host}/ws/cameras${token ? `?token=${encodeURIComponent(token)}` : ""}`;
+  const panel = new CameraPanel(url, $("camera-views"), {
+    onHello: (names) => {
+      $("camera-card").hidden = names.length === 0;
+    },
+  });
+  panel.connect();
+  setInterval(() => panel.render(), CAMERA_BADGE_PERIOD_MS);
+  return panel;
 }
 
 // --------------------------------------------------------------------------------- start
@@ -262,6 +289,18 @@ function wireButtons() {
     }
   });
   $("btn-spacemouse").disabled = !SpaceMouseSource.supported;
+  $("xr-row").hidden = !XrControllerSource.supported; // the picker lists VR where the browser has WebXR
+  $("btn-xr").hidden = !XrControllerSource.supported;
+  $("btn-xr").addEventListener("click", async () => {
+    xrError = "";
+    try {
+      if (xr.session) await xr.stop();
+      else await xr.start();
+    } catch (err) {
+      xrError = err.message;
+    }
+    renderDevices();
+  });
   // Buttons must not keep keyboard focus, or Space (gripper) would click them again.
   document.querySelectorAll("button").forEach((b) => b.addEventListener("click", () => b.blur()));
 }
@@ -274,11 +313,14 @@ link.connect();
 setInterval(tick, 1000 / INPUT_RATE_HZ);
 setInterval(() => link.sendCommand("ping"), PING_PERIOD_MS);
 mountScene();
+const cameras = token ? mountCameras() : null;
 
 // For tests and debugging from the console.
 globalThis.blendagger = {
   link,
   history,
+  cameras,
+  xr,
   get state() { return lastState; },
   get command() { return lastCommand; },
   get keyboardEventMs() { return keyboard.lastDownMs; },

@@ -3,6 +3,7 @@
 import { decodeFrame, encodeOperatorCommand, encodeOperatorInput, ProtocolError } from "./protocol.js";
 
 export const CLOSE_POLICY_VIOLATION = 1008;
+export const CLOSE_SESSION_ENDED = 4401; // the operator session was revoked or expired
 
 /** Epoch milliseconds with sub-millisecond resolution (comparable with the server's clock). */
 export function nowMs() {
@@ -80,7 +81,8 @@ export class LinkQuality {
 /**
  * OperatorLink: one websocket to /ws/operator. Callbacks: onState(snapshot), onError(error
  * frame), onStatus({state, detail}), onAck(ack) for acks other than pongs. Reconnects with
- * backoff unless the server refused the token (close 1008).
+ * backoff unless the server refused the token (close 1008) or ended the session (close 4401:
+ * revoked or expired; the status detail says which, the page shows it and does not retry).
  */
 export class OperatorLink {
   constructor(url, { onState, onError, onStatus, onAck } = {}) {
@@ -119,6 +121,11 @@ export class OperatorLink {
       if (event.code === CLOSE_POLICY_VIOLATION) {
         this.refused = true;
         this.onStatus({ state: "refused", detail: event.reason || "the server refused this session link" });
+        return;
+      }
+      if (event.code === CLOSE_SESSION_ENDED) {
+        this.refused = true;
+        this.onStatus({ state: "refused", detail: event.reason || "operator session ended (revoked or expired)" });
         return;
       }
       this.onStatus({ state: "closed", detail: `code ${event.code}` });

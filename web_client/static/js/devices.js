@@ -1,5 +1,5 @@
-// Browser glue for the input devices: WebHID SpaceMouse, Gamepad API, keyboard listeners.
-// The mapping itself lives in input.js (pure, unit-tested).
+// Browser glue for the input devices: WebHID SpaceMouse, Gamepad API, keyboard listeners,
+// WebXR controller. The mappings themselves live in input.js and xr.js (pure, unit-tested).
 
 import {
   gamepadCommand,
@@ -9,6 +9,7 @@ import {
   spaceMouseCommand,
   SPACEMOUSE_VENDOR_IDS,
 } from "./input.js";
+import { readPose, XrControllerState } from "./xr.js";
 
 const ZERO = Object.freeze({ twist: [0, 0, 0, 0, 0, 0], gripper: 0, gripperActive: false });
 
@@ -123,5 +124,122 @@ export class KeyboardSource {
 
   command(level) {
     return this.state.command(level);
+  }
+}
+
+/**
+ * A VR controller through WebXR: an immersive-vr session when the browser offers one, else an
+ * inline session. Each XR frame reads the first tracked controller's grip pose and buttons
+ * (the right hand's when there are two) into an XrControllerState (xr.js: hold the grip to
+ * intervene). The headset shows a plain dark room: watch the page's camera views and 3D view
+ * on a screen, or use the headset's passthrough.
+ */
+export class XrControllerSource {
+  constructor(getSettings, onChange = () => {}) {
+    this.getSettings = getSettings;
+    this.onChange = onChange;
+    this.state = new XrControllerState();
+    this.session = null;
+    this.space = null;
+    this.mode = null;
+    this.gl = null;
+    this.controller = null; // the input source's name ("right" / "left" / profile)
+    this.onFrame = (time, frame) => this.frame(frame);
+  }
+
+  static get supported() {
+    return typeof navigator !== "undefined" && Boolean(navigator.xr);
+  }
+
+  get name() {
+    if (!this.session) return null;
+    const hand = this.controller ? `, ${this.controller} controller` : ", no controller seen";
+    return `${this.mode}${hand}${this.state.engaged ? " · grip held" : ""}`;
+  }
+
+  /** True while the session is shown to the user (its input then counts even if the page is blurred). */
+  get visible() {
+    return this.session !== null && (this.session.visibilityState ?? "visible") === "visible";
+  }
+
+  /** Must run inside a user gesture (a click). */
+  async start() {
+    if (this.session) return;
+    const immersive = await navigator.xr.isSessionSupported("immersive-vr").catch(() => false);
+    this.mode = immersive ? "immersive-vr" : "inline";
+    const session = await navigator.xr.requestSession(this.mode, immersive ? { optionalFeatures: ["local-floor"] } : {});
+    this.session = session;
+    session.addEventListener("end", () => this.ended(session));
+    session.addEventListener("visibilitychange", () => {
+      if (!this.visible) this.state.clear();
+      this.onChange();
+    });
+    try {
+      if (immersive) this.attachLayer(session);
+      this.space = await this.referenceSpace(session, immersive ? ["local-floor", "local"] : ["viewer"]);
+    } catch (err) {
+      await session.end().catch(() => {}); // a session we cannot read must not stay open
+      this.ended(session);
+      throw err;
+    }
+    session.requestAnimationFrame(this.onFrame);
+    this.onChange();
+  }
+
+  async referenceSpace(session, kinds) {
+    for (const kind of kinds) {
+      try {
+        return await session.requestReferenceSpace(kind);
+      } catch {}
+    }
+    throw new Error(`no reference space among ${kinds.join(", ")}`);
+  }
+
+  attachLayer(session) {
+    const canvas = document.createElement("canvas");
+    this.gl = canvas.getContext("webgl", { xrCompatible: true });
+    session.updateRenderState({ baseLayer: new XRWebGLLayer(session, this.gl) });
+  }
+
+  frame(frame) {
+    const session = this.session;
+    if (!session || frame.session !== session) return;
+    session.requestAnimationFrame(this.onFrame);
+    const sources = [...session.inputSources].filter((s) => s.gripSpace && s.gamepad);
+    const source = sources.find((s) => s.handedness === "right") || sources[0] || null;
+    this.controller = source ? source.handedness || "tracked" : null;
+    if (source) {
+      const pose = frame.getPose(source.gripSpace, this.space);
+      const t = pose && !pose.emulatedPosition ? pose.transform : null;
+      const reading = t ? readPose([t.position.x, t.position.y, t.position.z], [t.orientation.x, t.orientation.y, t.orientation.z, t.orientation.w]) : null;
+      this.state.update(reading, [...source.gamepad.buttons], performance.now());
+    }
+    this.clearLayer(session);
+  }
+
+  clearLayer(session) {
+    const layer = session.renderState && session.renderState.baseLayer;
+    if (!this.gl || !layer) return;
+    this.gl.bindFramebuffer(this.gl.FRAMEBUFFER, layer.framebuffer);
+    this.gl.clearColor(0.12, 0.14, 0.16, 1);
+    this.gl.clear(this.gl.COLOR_BUFFER_BIT);
+  }
+
+  ended(session) {
+    if (session !== this.session) return;
+    this.session = null;
+    this.controller = null;
+    this.state.clear();
+    this.onChange();
+  }
+
+  async stop() {
+    if (this.session) await this.session.end();
+  }
+
+  command() {
+    if (!this.visible) return ZERO;
+    const s = this.getSettings();
+    return this.state.command(performance.now(), { fullScaleM: s.xrFullScaleM, fullScaleRad: s.xrFullScaleRad });
   }
 }

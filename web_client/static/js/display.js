@@ -119,11 +119,18 @@ export function updateAlphaBars(container, groupNames, alpha, intervening) {
   });
 }
 
-/** The banner for a snapshot: null when the robot moves normally. */
+/** The banner for a snapshot: null when the robot moves normally (and recording works). */
 export function holdBanner(s) {
   const reason = s.hold_reason || "";
   if (s.episode_state === "estopped" || /emergency/i.test(reason)) {
     return { kind: "estop", title: "EMERGENCY STOP", text: reason || "the robot is stopped" };
+  }
+  if (s.recorder_error) {
+    return { kind: "recorder", title: "RECORDING FAILED — DATA IS NOT BEING SAVED", text: s.recorder_error };
+  }
+  if (s.camera_error) {
+    const running = s.episode_state === "running";
+    return { kind: "camera", title: running ? "CAMERA STALE — ROBOT HOLDING" : "CAMERA STALE", text: s.camera_error };
   }
   if (s.deadman_tripped || /^deadman/i.test(reason)) {
     return { kind: "deadman", title: "DEADMAN", text: reason || "operator input stopped arriving; the policy has control" };

@@ -11,6 +11,8 @@
 //   robot x = +HID Y (pull toward you),  robot y = +HID X (push right),  robot z = -HID Z (lift)
 // i.e. pushing the cap away from you moves the gripper away from you, lifting it raises it.
 
+import { XR_DEFAULTS } from "./xr.js";
+
 export const AXES = Object.freeze(["x", "y", "z", "roll", "pitch", "yaw"]);
 
 /** (source HID axis, sign) for each robot axis, applied to translation and to rotation. */
@@ -27,6 +29,8 @@ export const DEFAULT_SETTINGS = Object.freeze({
   sensitivity: Object.freeze([1, 1, 1, 1, 1, 1]), // per robot axis x, y, z, roll, pitch, yaw
   spacemouseFullScale: 350, // raw HID count that maps to 1.0
   keyboardLevel: 1.0, // deflection of a held key, in [0, 1]
+  xrFullScaleM: XR_DEFAULTS.fullScaleM, // VR controller: hand displacement that is full speed [m]
+  xrFullScaleRad: XR_DEFAULTS.fullScaleRad, // ... hand rotation that is the full rotation rate [rad]
 });
 
 function clampUnit(v) {
@@ -43,6 +47,8 @@ export function normaliseSettings(raw) {
     sensitivity: AXES.map((_, i) => num(sens[i], 0, 4, DEFAULT_SETTINGS.sensitivity[i])),
     spacemouseFullScale: num(s.spacemouseFullScale, 1, 32767, DEFAULT_SETTINGS.spacemouseFullScale),
     keyboardLevel: num(s.keyboardLevel, 0, 1, DEFAULT_SETTINGS.keyboardLevel),
+    xrFullScaleM: num(s.xrFullScaleM, 0.01, 1, DEFAULT_SETTINGS.xrFullScaleM),
+    xrFullScaleRad: num(s.xrFullScaleRad, 0.05, Math.PI, DEFAULT_SETTINGS.xrFullScaleRad),
   };
 }
 
