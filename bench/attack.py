@@ -504,7 +504,7 @@ def main() -> int:
     import uvicorn
 
     from server.cli.commands import WS_MAX_BYTES
-    from server.core.episode_format import read_episode
+    from server.core.episode_reader import read_episode
     from server.lab.app import create_app
     from server.station.settings import ServerSettings
 

@@ -43,7 +43,8 @@ from server_loop import _OPERATOR, free_port  # the same operator client and por
 from server.cli.station_build import build_adapter, build_cameras, build_policy
 from server.cli.station_file import load_station_file, setup_from_table
 from server.cli.station_setup import StationSetup, checked
-from server.core.episode_format import EpisodeSource, read_episode
+from server.core.episode_format import EpisodeSource
+from server.core.episode_reader import read_episode
 from server.station.loop_types import TickObserver, TickStats
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -36,7 +36,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from server.cli.commands import WORKER_NICENESS
-from server.core.episode_format import EpisodeSource, read_episode
+from server.core.episode_format import EpisodeSource
+from server.core.episode_reader import read_episode
 from server.station.loop_types import TickObserver, TickStats
 
 _OPERATOR = textwrap.dedent(

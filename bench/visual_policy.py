@@ -132,13 +132,8 @@ def bench_latency(runs: dict[str, int], threads: tuple[int, ...], device: str, w
 def bench_training(steps: int) -> None:
     from policy_worker.checkpoint import read_checkpoint_config
     from policy_worker.training import base_config, run_training
-    from server.core.episode_format import (
-        EpisodeFooter,
-        EpisodeHeader,
-        EpisodeSource,
-        EpisodeWriter,
-        TickRecord,
-    )
+    from server.core.episode_format import EpisodeFooter, EpisodeHeader, EpisodeSource, TickRecord
+    from server.core.episode_writer import EpisodeWriter
 
     shapes = CASES["cpu-visual"][0]
     rng = np.random.default_rng(0)

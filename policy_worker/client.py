@@ -116,6 +116,21 @@ class RemotePolicy(Policy):
                         raise PolicyConnectionError(f"connection to {self.url} lost: {exc}") from exc
             raise AssertionError("unreachable")  # pragma: no cover
 
+    def check_alive(self) -> None:
+        """Connect if needed and wait for a websocket pong within ``timeout_s``; raises
+        ``PolicyConnectionError`` or ``PolicyTimeout`` when the worker is not there."""
+        with self._lock:
+            self._connect_locked()
+            assert self._conn is not None
+            try:
+                pong = self._conn.ping()
+            except (ConnectionClosed, OSError) as exc:
+                self._drop()
+                raise PolicyConnectionError(f"connection to {self.url} lost: {exc}") from exc
+            if not pong.wait(self.timeout_s):
+                self._drop()
+                raise PolicyTimeout(f"{self.url} answered no ping within {self.timeout_s} s")
+
     def _drop(self) -> None:
         if self._conn is not None:
             self._conn.close()

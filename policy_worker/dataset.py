@@ -27,7 +27,8 @@ import numpy.typing as npt
 
 from policy_worker.config import DR_SETTINGS, ModelConfig
 from policy_worker.errors import ConfigError, DatasetError
-from server.core.episode_format import Episode, EpisodeHeader, EpisodeSource, iter_episodes
+from server.core.episode_format import Episode, EpisodeHeader, EpisodeSource
+from server.core.episode_reader import iter_episodes
 
 log = logging.getLogger(__name__)
 Array = npt.NDArray[Any]

@@ -19,13 +19,8 @@ import numpy as np
 
 from robot_adapters.mujoco_sim import MujocoAdapter, MujocoConfig
 from server.core.arbitration import DofGroups
-from server.core.episode_format import (
-    EpisodeFooter,
-    EpisodeHeader,
-    EpisodeSource,
-    EpisodeWriter,
-    TickRecord,
-)
+from server.core.episode_format import EpisodeFooter, EpisodeHeader, EpisodeSource, TickRecord
+from server.core.episode_writer import EpisodeWriter
 
 
 class DemoError(RuntimeError):

@@ -190,7 +190,7 @@ class EpisodeMetrics:
 
 def summary_metrics(header: EpisodeHeader, footer: EpisodeFooter | None) -> EpisodeMetrics:
     """The metrics an evaluation rollout needs (success, highest subtask), from header and footer
-    alone (``episode_format.read_header_footer``): no ticks are read."""
+    alone (``episode_reader.read_header_footer``): no ticks are read."""
     n_ticks = 0 if footer is None else footer.n_ticks
     training_seed = header.metadata.get("training_seed")
     participant = header.metadata.get("participant")

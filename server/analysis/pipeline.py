@@ -29,14 +29,8 @@ from server.analysis.episode_metrics import (
 from server.analysis.exceptions import AnalysisError
 from server.analysis.results import ExperimentResults
 from server.analysis.training_curves import find_loss_logs
-from server.core.episode_format import (
-    EPISODE_SUFFIX,
-    Episode,
-    EpisodeFormatError,
-    EpisodeSource,
-    read_episode,
-    read_header_footer,
-)
+from server.core.episode_format import EPISODE_SUFFIX, Episode, EpisodeFormatError, EpisodeSource
+from server.core.episode_reader import read_episode, read_header_footer
 
 
 class Analysis(NamedTuple):

@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import urlparse
 
+from server.cli.process_group import exit_on_signals
 from server.cli.serve_args import ServeCommand, UpCommand, parse_station_command
 from server.cli.station_file import StationFileError
 from server.cli.station_setup import StationSetup, StationSetupError
@@ -39,7 +40,6 @@ from server.cli.worker_supervisor import (
     WorkerSupervisor,
     WorkerSupervisorConfig,
     WorkerSupervisorError,
-    exit_on_signals,
     load_or_create_worker_api_key,
     spawn_worker,
 )

@@ -3,12 +3,13 @@
 - The worker runs ``blendagger worker`` in its own process group (``start_new_session``);
   :meth:`WorkerSupervisor.stop` sends the group SIGTERM, then SIGKILL after ``stop_grace_s``.
 - Every exit path of ``up`` ends it: a normal return or an exception (``stop`` in ``finally``),
-  SIGINT (KeyboardInterrupt), SIGTERM and SIGHUP (:func:`exit_on_signals` turns them into
-  ``SystemExit`` so the clean-up runs), and the death of ``up`` itself, kill -9 included: the
-  child asks Linux for ``PR_SET_PDEATHSIG`` = SIGTERM between fork and exec. Chosen over a
-  watchdog pipe because it needs no code in the worker and no thread reading a pipe; the signal
-  fires when the *thread* that started the child ends, so restarts are made by the supervisor's
-  own thread, which lives until ``stop``. (Other platforms: no parent-death signal.)
+  SIGINT (KeyboardInterrupt), SIGTERM and SIGHUP (``server.cli.process_group.exit_on_signals``
+  turns them into ``SystemExit`` so the clean-up runs), and the death of ``up`` itself, kill -9
+  included: the child asks Linux for ``PR_SET_PDEATHSIG`` = SIGTERM between fork and exec
+  (``server.cli.process_group``). Chosen over a watchdog pipe because it needs no code in the
+  worker and no thread reading a pipe; the signal fires when the *thread* that started the child
+  ends, so restarts are made by the supervisor's own thread, which lives until ``stop``. (Other
+  platforms: no parent-death signal.)
 - A crashed worker is restarted after 1, 2, 4 ... 30 s (:func:`restart_delay_s`; the count
   resets once a worker has run ``stable_after_s``); each restart is logged and counted
   (``restarts``). Its output goes to ``log_path``.
@@ -19,14 +20,11 @@
 
 from __future__ import annotations
 
-import contextlib
-import ctypes
 import errno
 import json
 import logging
 import os
 import secrets
-import signal
 import socket
 import subprocess
 import sys
@@ -34,20 +32,18 @@ import threading
 import time
 import urllib.error
 import urllib.request
-from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
 
 from policy_worker.errors import PolicyClientError
 from policy_worker.worker_config import read_served_checkpoint
+from server.cli.process_group import die_with_parent, exit_reason, stop_process_group
 from server.core.worker_auth import WORKER_API_KEY_ENV, WORKER_API_KEY_FILE
 
 log = logging.getLogger("blendagger.worker")
 
 WORKER_NICENESS: Final = 5  # see server.cli.commands.start_worker
-PR_SET_PDEATHSIG: Final = 1  # <linux/prctl.h>
-_LIBC: Final = ctypes.CDLL(None, use_errno=True) if sys.platform.startswith("linux") else None
 
 
 class WorkerSupervisorError(Exception):
@@ -188,18 +184,6 @@ def worker_command(config: WorkerSupervisorConfig, checkpoint: Path | None = Non
     return [*command, "--nice", str(config.niceness)]
 
 
-def _die_with_parent(parent_pid: int) -> Callable[[], None]:
-    """The child's ``preexec_fn``: SIGTERM when the starting thread ends; exit if it already has."""
-
-    def preexec() -> None:
-        if _LIBC is not None:
-            _LIBC.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
-        if os.getppid() != parent_pid:
-            os._exit(1)
-
-    return preexec
-
-
 def spawn_worker(config: WorkerSupervisorConfig, checkpoint: Path | None = None) -> subprocess.Popen[bytes]:
     """Start the worker in its own process group; the key goes in its environment."""
     config.log_path.parent.mkdir(parents=True, exist_ok=True)
@@ -214,51 +198,8 @@ def spawn_worker(config: WorkerSupervisorConfig, checkpoint: Path | None = None)
             stderr=subprocess.STDOUT,
             env=env,
             start_new_session=True,
-            preexec_fn=_die_with_parent(os.getpid()),  # noqa: PLW1509 - only prctl and getppid
+            preexec_fn=die_with_parent(os.getpid()),  # noqa: PLW1509 - only prctl and getppid
         )
-
-
-def stop_process_group(process: subprocess.Popen[bytes], grace_s: float) -> None:
-    """SIGTERM the process's group, SIGKILL what is left after ``grace_s``, reap the leader."""
-    try:
-        if process.poll() is None:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(process.pid, signal.SIGTERM)
-            try:
-                process.wait(timeout=grace_s)
-            except subprocess.TimeoutExpired:
-                log.warning(
-                    "the policy worker (pid %d) ignored SIGTERM for %.0f s: SIGKILL", process.pid, grace_s
-                )
-    finally:
-        with contextlib.suppress(ProcessLookupError, PermissionError):
-            os.killpg(process.pid, signal.SIGKILL)  # stragglers of the group, if any
-        process.wait()
-
-
-@contextlib.contextmanager
-def exit_on_signals(signals: tuple[signal.Signals, ...] = (signal.SIGTERM, signal.SIGHUP)) -> Iterator[None]:
-    """In the main thread, ``signals`` raise ``SystemExit(128 + signum)`` so clean-ups run.
-
-    A second signal while cleaning up is ignored. uvicorn re-raises a SIGTERM it handled once it
-    has shut down; with the default action that would kill the process before any ``finally``.
-    """
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    fired: list[int] = []
-
-    def handler(signum: int, _frame: Any) -> None:
-        if not fired:
-            fired.append(signum)
-            raise SystemExit(128 + signum)
-
-    previous = {sig: signal.signal(sig, handler) for sig in signals}
-    try:
-        yield
-    finally:
-        for sig, old in previous.items():
-            signal.signal(sig, old)
 
 
 class WorkerSupervisor:
@@ -392,7 +333,7 @@ class WorkerSupervisor:
                 log.warning(
                     "the policy worker (pid %d) %s after %.0f s; restart %d in %.1f s (output: %s)",
                     process.pid,
-                    _exit_reason(process.returncode),
+                    exit_reason(process.returncode),
                     ran_s,
                     self.restarts,
                     delay,
@@ -431,15 +372,6 @@ def _checkpoint_id(checkpoint: Path) -> str | None:
     except (OSError, ValueError, AttributeError):
         return None  # not a checkpoint: the worker says so when it fails to load it
     return None if value is None else str(value)
-
-
-def _exit_reason(returncode: int) -> str:
-    if returncode >= 0:
-        return f"exited with code {returncode}"
-    try:
-        return f"was killed by {signal.Signals(-returncode).name}"
-    except ValueError:
-        return f"was killed by signal {-returncode}"
 
 
 def _log_tail(path: Path, offset: int, lines: int = 20) -> str:

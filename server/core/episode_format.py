@@ -20,26 +20,24 @@ Nothing ever rewrites earlier bytes of a file. A failed write (a full disk, an I
 back to the last good record before the writer raises (``server.core.episode_records``); the
 unwritten ticks stay pending, so a later ``flush`` writes them after the last good record.
 Headers are checked before a file is created (``server.core.episode_validation``).
+
+This module defines the records and their wire fields; ``server.core.episode_writer`` appends
+episodes (``EpisodeWriter``, ``append_footer``) and ``server.core.episode_reader`` reads them
+(``read_episode``, ``read_header_footer``, ``iter_episodes``).
 """
 
 from __future__ import annotations
 
-import contextlib
 import enum
-import os
-import zlib
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Final
 
 import numpy.typing as npt
 
-from server.core.episode_columns import COLUMN_NAMES, concatenate_blocks, stack_ticks, validate_tick
+from server.core.episode_columns import COLUMN_NAMES
 from server.core.episode_images import JPEG_QUALITY, validate_camera_keys
-from server.core.episode_records import MAX_RECORD_BYTES as _MAX_RECORD_BYTES
-from server.core.episode_records import RECORD_HEAD as _RECORD_HEAD
-from server.core.episode_records import RecordFile, encode_record
 from server.core.episode_validation import (
     EpisodeFormatError,
     validate_episode_id,
@@ -48,7 +46,6 @@ from server.core.episode_validation import (
     validate_seed,
     validate_text,
 )
-from server.core.protocol import unpackb
 
 __all__ = [
     "COLUMN_NAMES",
@@ -61,12 +58,10 @@ __all__ = [
     "EpisodeFormatError",
     "EpisodeHeader",
     "EpisodeSource",
-    "EpisodeWriter",
     "TickRecord",
-    "append_footer",
-    "iter_episodes",
-    "read_episode",
-    "read_header_footer",
+    "footer_to_wire",
+    "header_from_wire",
+    "header_to_wire",
     "validate_footer",
     "validate_header",
 ]
@@ -190,240 +185,15 @@ def validate_footer(footer: EpisodeFooter) -> None:
     validate_metadata(footer.metadata, "footer metadata")
 
 
-class EpisodeWriter:
-    """Appends one episode. Not thread-safe: one owner (a recorder thread) calls it.
-
-    Every write is whole or cut back (``RecordWriteError``, an ``OSError``): after a failed
-    ``flush`` the ticks stay pending and the next ``flush`` retries them.
-    """
-
-    def __init__(self, path: Path, header: EpisodeHeader, flush_interval_s: float = 1.0) -> None:
-        if path.suffix != EPISODE_SUFFIX:
-            raise EpisodeFormatError(f"episode files end in {EPISODE_SUFFIX}: {path}")
-        validate_header(header)
-        record = encode_record({"kind": "header", **_header_to_wire(header)})
-        if path.exists():
-            raise EpisodeFormatError(f"refusing to overwrite an existing episode: {path}")
-        self.path = path
-        self.header = header
-        self.flush_interval_s = flush_interval_s
-        self._pending: list[TickRecord] = []
-        self._n_ticks = 0
-        self._closed = False
-        self._last_flush_s: float | None = None
-        path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = RecordFile(path)
-        try:
-            self._file.append(record)
-        except BaseException:
-            self._file.close_and_remove_if_empty()  # nothing was recorded: leave no empty file
-            raise
-
-    @property
-    def n_ticks(self) -> int:
-        """Ticks appended, written or pending."""
-        return self._n_ticks + len(self._pending)
-
-    @property
-    def n_ticks_on_disk(self) -> int:
-        """Ticks in complete, fsynced records."""
-        return self._n_ticks
-
-    @property
-    def n_pending(self) -> int:
-        return len(self._pending)
-
-    def append(self, tick: TickRecord) -> None:
-        if self._closed:
-            raise EpisodeFormatError("episode already closed")
-        header = self.header
-        validate_tick(
-            tick, header.action_dim, header.observation_shapes, len(header.group_names), header.camera_keys
-        )
-        self._pending.append(tick)
-
-    def due(self, now_s: float) -> bool:
-        """Whether a flush is due at monotonic time ``now_s`` (in seconds)."""
-        if not self._pending:
-            return False
-        if self._last_flush_s is None:
-            self._last_flush_s = now_s
-        return now_s - self._last_flush_s >= self.flush_interval_s
-
-    def flush(self, now_s: float | None = None) -> None:
-        """Write the pending ticks as one block (fsynced); on failure they stay pending."""
-        if self._pending:
-            block = stack_ticks(self._pending, self.header.camera_keys, self.header.image_quality)
-            self._file.append(encode_record({"kind": "ticks", **block}))
-            self._n_ticks += len(self._pending)
-            self._pending = []
-        if now_s is not None:
-            self._last_flush_s = now_s
-
-    def close(self, footer: EpisodeFooter) -> None:
-        """Flush, append the footer and close; on failure the writer stays open for a retry."""
-        if self._closed:
-            return
-        validate_footer(footer)
-        self.flush()
-        self._file.append(encode_record({"kind": "footer", **_footer_to_wire(footer, self._n_ticks)}))
-        self._file.close()
-        self._closed = True
-
-    def abandon(self) -> None:
-        """Flush what is there and close without a footer (the episode reads as interrupted)."""
-        if not self._closed:
-            try:
-                self.flush()
-            finally:
-                self._file.close()
-                self._closed = True
-
-    def fail(self, footer: EpisodeFooter) -> int:
-        """Close after a failure, keeping what can be kept; never raises. Returns the ticks on disk.
-
-        Tries to flush the pending ticks, then to append ``footer`` (its reason says why); the
-        file always ends at its last good record.
-        """
-        if self._closed:
-            return self._n_ticks
-        self._closed = True
-        try:
-            try:
-                self.flush()
-            except Exception:  # the pending ticks cannot be written: keep what is on disk
-                self._pending = []
-            with contextlib.suppress(Exception):
-                wire = _footer_to_wire(footer, self._n_ticks)
-                self._file.append(encode_record({"kind": "footer", **wire}))
-        finally:
-            with contextlib.suppress(Exception):
-                self._file.close()
-        return self._n_ticks
-
-
-def append_footer(path: Path, footer: EpisodeFooter) -> Episode:
-    """Close an interrupted episode (after a crash): cut a torn tail, then append a footer."""
-    episode = read_episode(path)
-    if episode.footer is not None:
-        raise EpisodeFormatError(f"episode already has a footer: {path}")
-    good_bytes = path.stat().st_size - episode.truncated_bytes
-    wire = _footer_to_wire(footer, episode.n_ticks)
-    with open(path, "r+b") as file:
-        file.truncate(good_bytes)
-        file.seek(good_bytes)
-        file.write(encode_record({"kind": "footer", **wire}))
-        file.flush()
-        os.fsync(file.fileno())
-    return read_episode(path)
-
-
-def read_episode(path: Path, images: bool = True) -> Episode:
-    """Read an episode, tolerating a torn final record.
-
-    ``images=False`` skips decoding camera frames: their keys are left out of ``observation``
-    (their frame indices and ages are still read).
-    """
-    data = path.read_bytes()
-    header: EpisodeHeader | None = None
-    footer: EpisodeFooter | None = None
-    blocks: list[dict[str, Any]] = []
-    offset = 0
-    while offset < len(data):
-        if len(data) - offset < _RECORD_HEAD.size:
-            break
-        length, crc = _RECORD_HEAD.unpack_from(data, offset)
-        start = offset + _RECORD_HEAD.size
-        body = data[start : start + length]
-        if length > _MAX_RECORD_BYTES or len(body) < length or zlib.crc32(body) != crc:
-            break
-        record = unpackb(body, max_bytes=_MAX_RECORD_BYTES)
-        if not isinstance(record, dict):
-            raise EpisodeFormatError(f"{path}: record is not a map")
-        kind = record.pop("kind", None)
-        if kind == "header":
-            header = _header_from_wire(record)
-        elif kind == "ticks":
-            blocks.append(record)
-        elif kind == "footer":
-            footer = EpisodeFooter(**record)
-        else:
-            raise EpisodeFormatError(f"{path}: unknown record kind {kind!r}")
-        offset = start + length
-    if header is None:
-        raise EpisodeFormatError(f"{path}: no readable header")
-    columns, observation, frame_index, ages = concatenate_blocks(
-        blocks,
-        header.action_dim,
-        header.observation_shapes,
-        len(header.group_names),
-        header.camera_keys,
-        decode_images=images,
-    )
-    return Episode(
-        header,
-        columns,
-        observation,
-        footer,
-        path,
-        truncated_bytes=len(data) - offset,
-        image_frame_index=frame_index,
-        image_age_s=ages,
-    )
-
-
-def read_header_footer(path: Path) -> tuple[EpisodeHeader, EpisodeFooter | None]:
-    """The header and footer of an episode without reading its ticks (seeks past tick blocks).
-
-    For listing many episodes fast (e.g. evaluation rollouts with camera images). The footer
-    counts only if it is the last complete record and its CRC holds; unlike ``read_episode``,
-    the CRCs of the skipped tick blocks are not checked.
-    """
-    size = path.stat().st_size
-    with open(path, "rb") as file:
-        records: list[tuple[int, int, int]] = []  # (offset of body, length, crc)
-        offset = 0
-        while size - offset >= _RECORD_HEAD.size:
-            file.seek(offset)
-            length, crc = _RECORD_HEAD.unpack(file.read(_RECORD_HEAD.size))
-            start = offset + _RECORD_HEAD.size
-            if length > _MAX_RECORD_BYTES or start + length > size:
-                break
-            records.append((start, length, crc))
-            offset = start + length
-
-        def decode(start: int, length: int, crc: int) -> dict[str, Any] | None:
-            file.seek(start)
-            body = file.read(length)
-            if zlib.crc32(body) != crc:
-                return None
-            record = unpackb(body, max_bytes=_MAX_RECORD_BYTES)
-            return record if isinstance(record, dict) else None
-
-        first = decode(*records[0]) if records else None
-        if first is None or first.pop("kind", None) != "header":
-            raise EpisodeFormatError(f"{path}: no readable header")
-        header = _header_from_wire(first)
-        last = decode(*records[-1]) if len(records) > 1 else None
-        footer = None
-        if last is not None and last.pop("kind", None) == "footer":
-            footer = EpisodeFooter(**last)
-    return header, footer
-
-
-def iter_episodes(directory: Path, images: bool = True) -> Iterator[Episode]:
-    """Every episode under ``directory`` (recursively), in path order (``images``: see read_episode)."""
-    for path in sorted(directory.rglob(f"*{EPISODE_SUFFIX}")):
-        yield read_episode(path, images)
-
-
-def _footer_to_wire(footer: EpisodeFooter, n_ticks: int) -> dict[str, Any]:
+def footer_to_wire(footer: EpisodeFooter, n_ticks: int) -> dict[str, Any]:
+    """The footer record's fields (``n_ticks``: the ticks the file holds)."""
     wire = dict(footer.__dict__)
     wire["n_ticks"] = n_ticks
     return wire
 
 
-def _header_to_wire(header: EpisodeHeader) -> dict[str, Any]:
+def header_to_wire(header: EpisodeHeader) -> dict[str, Any]:
+    """The header record's fields (msgpack-able: enums as values, tuples as lists)."""
     wire = dict(header.__dict__)
     wire["source"] = header.source.value
     wire["group_names"] = list(header.group_names)
@@ -432,7 +202,8 @@ def _header_to_wire(header: EpisodeHeader) -> dict[str, Any]:
     return wire
 
 
-def _header_from_wire(wire: dict[str, Any]) -> EpisodeHeader:
+def header_from_wire(wire: dict[str, Any]) -> EpisodeHeader:
+    """The header of a header record's fields (``EpisodeFormatError`` if they are not one)."""
     try:
         version = wire.get("format_version")
         if version not in READABLE_VERSIONS:

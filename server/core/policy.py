@@ -59,5 +59,9 @@ class Policy(abc.ABC):
     def reset(self) -> None:  # noqa: B027 - optional hook
         """Forget any per-episode state."""
 
+    def check_alive(self) -> None:  # noqa: B027 - optional hook
+        """Raise if the policy could not answer now (its worker is down); cheap, no inference.
+        An in-process policy has nothing to check."""
+
     def close(self) -> None:  # noqa: B027 - optional hook
         """Release connections or models."""

@@ -17,8 +17,9 @@ keeps the connection open. Array headers are checked before anything is allocate
 (``server.core.msgpack_arrays``), and :func:`decode` turns any other exception raised while
 decoding (a numpy or msgpack corner case nobody foresaw) into ``MalformedFrame``: a peer can
 never make decoding raise anything but a ``ProtocolError``. Error messages quote the peer's
-values shortened. The array codec and the error tree (``server.core.protocol_errors``) are
-re-exported here: import everything from this module.
+values shortened. The message dataclasses (``server.core.protocol_messages``), the array codec
+and the error tree (``server.core.protocol_errors``) are re-exported here: import everything from
+this module.
 """
 
 from __future__ import annotations
@@ -29,8 +30,7 @@ import functools
 import math
 import types
 import typing
-from dataclasses import dataclass, field
-from typing import Any, ClassVar, Final, TypeVar, Union
+from typing import Any, Final, TypeVar, Union
 
 import numpy as np
 
@@ -51,8 +51,31 @@ from server.core.protocol_errors import (
     VersionMismatch,
     quote,
 )
+from server.core.protocol_messages import (
+    MAX_ERROR_MESSAGE_CHARS,
+    MESSAGE_FROM_TYPE,
+    MESSAGE_TYPES,
+    OPERATOR_MAX_FRAME_BYTES,
+    PROTOCOL_VERSION,
+    Ack,
+    ConfidenceReply,
+    ConfidenceRequest,
+    ErrorCode,
+    ErrorMessage,
+    InferReply,
+    InferRequest,
+    LoadRequest,
+    Message,
+    OperatorAction,
+    OperatorCommand,
+    OperatorInput,
+    ResetRequest,
+    ServerMetadata,
+    StateSnapshot,
+    error_from_exception,
+)
 
-__all__ = [  # the array codec and the error tree live in their own modules and are re-exported here
+__all__ = [  # the messages, the array codec and the error tree live in their own modules, re-exported here
     "DEFAULT_MAX_FRAME_BYTES",
     "MAX_ERROR_MESSAGE_CHARS",
     "MESSAGE_FROM_TYPE",
@@ -92,238 +115,10 @@ __all__ = [  # the array codec and the error tree live in their own modules and 
     "unpack_array",
     "unpackb",
 ]
-
-PROTOCOL_VERSION: Final = 1
-OPERATOR_MAX_FRAME_BYTES: Final = 4 * 1024  # an operator frame is ~100 bytes
 _INT64_MIN: Final = -(2**63)
 _INT64_MAX: Final = 2**63 - 1
-MAX_ERROR_MESSAGE_CHARS: Final = 300  # an ErrorMessage never echoes a large frame back
-
-
-class ErrorCode(enum.Enum):
-    """Codes carried by ``ErrorMessage``; a client can branch on them."""
-
-    FRAME_TOO_LARGE = "frame_too_large"
-    MALFORMED_FRAME = "malformed_frame"
-    UNKNOWN_MESSAGE_TYPE = "unknown_message_type"
-    VERSION_MISMATCH = "version_mismatch"
-    INVALID_FIELD = "invalid_field"
-    PROTOCOL_ERROR = "protocol_error"
-    UNAUTHORIZED = "unauthorized"
-    FORBIDDEN = "forbidden"
-    RATE_LIMITED = "rate_limited"
-    BAD_REQUEST = "bad_request"
-    NOT_READY = "not_ready"
-    INTERNAL = "internal"
-
-
-# --------------------------------------------------------------------------------- messages
-
-
-@dataclass(frozen=True)
-class Message:
-    """Base class; subclasses set ``TYPE``."""
-
-    TYPE: ClassVar[str] = ""
-
-
-@dataclass(frozen=True)
-class ServerMetadata(Message):
-    """Sent by the policy worker as the first frame of every connection."""
-
-    TYPE: ClassVar[str] = "server_metadata"
-    policy_name: str
-    checkpoint_id: str
-    action_dim: int
-    horizon: int  # T_p, actions per chunk
-    n_action_steps: int  # T_a, actions executed before replanning
-    obs_history: int  # T_o
-    observation_shapes: dict[str, tuple[int, ...]]  # per key, one observation (no history)
-    protocol_version: int = PROTOCOL_VERSION
-
-
-@dataclass(frozen=True)
-class InferRequest(Message):
-    """Ask for an action chunk. Each observation array is (T_o, *shape), oldest first."""
-
-    TYPE: ClassVar[str] = "infer"
-    request_id: int
-    observation: dict[str, Array]
-
-
-@dataclass(frozen=True)
-class InferReply(Message):
-    TYPE: ClassVar[str] = "infer_reply"
-    request_id: int
-    # (horizon, action_dim), normalised to [-1, 1]; actions[0] is the action for the tick of the
-    # newest observation in the request, actions[k] for k ticks after it.
-    actions: Array
-    confidence: float  # C = 1 - u_hat of the newest observation
-    uncertainty: float  # u_hat
-    timings_ms: dict[str, float]
-    checkpoint_id: str
-
-
-@dataclass(frozen=True)
-class ConfidenceRequest(Message):
-    """The cheap per-tick query: one observation (no history), confidence only."""
-
-    TYPE: ClassVar[str] = "confidence"
-    request_id: int
-    observation: dict[str, Array]
-
-
-@dataclass(frozen=True)
-class ConfidenceReply(Message):
-    TYPE: ClassVar[str] = "confidence_reply"
-    request_id: int
-    confidence: float
-    uncertainty: float
-    timings_ms: dict[str, float]
-
-
-@dataclass(frozen=True)
-class ResetRequest(Message):
-    TYPE: ClassVar[str] = "reset"
-    request_id: int
-
-
-@dataclass(frozen=True)
-class LoadRequest(Message):
-    """Hot-load a checkpoint (a path on the worker's machine)."""
-
-    TYPE: ClassVar[str] = "load"
-    request_id: int
-    checkpoint_path: str
-
-
-@dataclass(frozen=True)
-class Ack(Message):
-    """Success reply to ``reset`` and ``load`` (``detail`` names the loaded checkpoint)."""
-
-    TYPE: ClassVar[str] = "ack"
-    request_id: int
-    detail: str = ""
-
-
-@dataclass(frozen=True)
-class OperatorInput(Message):
-    """The operator's device state, streamed at up to 120 Hz (latest wins).
-
-    ``twist`` is (x, y, z, roll, pitch, yaw), each normalised to [-1, 1]; ``gripper`` is the
-    normalised gripper command (-1 open, +1 closed); ``gripper_active`` says the operator is
-    holding the gripper control now.
-    """
-
-    TYPE: ClassVar[str] = "operator_input"
-    seq: int
-    twist: tuple[float, ...]
-    gripper: float = 0.0
-    gripper_active: bool = False
-    client_time_ms: float = 0.0
-
-    def __post_init__(self) -> None:
-        if len(self.twist) != 6:
-            raise InvalidField(f"twist must have 6 values, got {len(self.twist)}")
-        for name, value in (*zip("xyzRPY", self.twist, strict=True), ("gripper", self.gripper)):
-            if not -1.0 <= value <= 1.0:
-                raise InvalidField(f"operator {name} = {value} is outside [-1, 1]")
-        if self.seq < 0:
-            raise InvalidField("seq must be non-negative")
-
-
-class OperatorAction(enum.Enum):
-    """What an operator may ask of the station over the websocket."""
-
-    CLAIM = "claim"  # take the control lease
-    RELEASE = "release"  # give it back
-    START_EPISODE = "start_episode"
-    STOP_EPISODE = "stop_episode"
-    PING = "ping"
-
-
-@dataclass(frozen=True)
-class OperatorCommand(Message):
-    TYPE: ClassVar[str] = "operator_command"
-    action: OperatorAction
-    client_time_ms: float = 0.0
-
-
-@dataclass(frozen=True)
-class StateSnapshot(Message):
-    """The station's state, published to every connected page at the control rate."""
-
-    TYPE: ClassVar[str] = "state"
-    tick: int
-    time_s: float
-    mode: str
-    episode_state: str  # "idle" | "running" | "stopped" | ...
-    group_names: tuple[str, ...]
-    alpha: tuple[float, ...]  # (n_groups,)
-    alpha_target: tuple[float, ...]
-    similarity: tuple[float, ...]
-    magnitude: tuple[float, ...]
-    intervening: tuple[bool, ...]
-    confidence: float
-    holding: bool
-    hold_reason: str
-    controller: str  # who holds the control lease ("" for nobody)
-    you_control: bool
-    last_input_seq: int
-    ee_position: tuple[float, ...] = ()  # (3,) metres, world frame
-    human_command: tuple[float, ...] = ()  # (7,) normalised
-    executed_command: tuple[float, ...] = ()  # (7,) normalised, after safety
-    planned_path: tuple[tuple[float, ...], ...] = ()  # (k, 3) predicted EE positions
-    latencies_ms: dict[str, float] = field(default_factory=dict)
-    overruns: int = 0
-    server_time_ms: float = 0.0
-    deadman_tripped: bool = False  # the controller's input went stale: treated as no input
-    episode_id: str = ""
-    episode_tick: int = 0
-    recorder_error: str = ""  # why recording is failing or failed ("" while it works): a banner
-    camera_error: str = ""  # why cameras are stale or failed ("" while all are fresh): a banner
-    stale_cameras: tuple[str, ...] = ()  # names of the stale cameras (the robot holds in an episode)
-
-
-@dataclass(frozen=True)
-class ErrorMessage(Message):
-    """A typed error. The connection stays open unless ``fatal``."""
-
-    TYPE: ClassVar[str] = "error"
-    code: ErrorCode
-    message: str
-    request_id: int = -1
-    fatal: bool = False
-
-
-MESSAGE_TYPES: Final[tuple[type[Message], ...]] = (
-    ServerMetadata,
-    InferRequest,
-    InferReply,
-    ConfidenceRequest,
-    ConfidenceReply,
-    ResetRequest,
-    LoadRequest,
-    Ack,
-    OperatorInput,
-    OperatorCommand,
-    StateSnapshot,
-    ErrorMessage,
-)
-MESSAGE_FROM_TYPE: Final[dict[str, type[Message]]] = {m.TYPE: m for m in MESSAGE_TYPES}
 
 M = TypeVar("M", bound=Message)
-
-
-def error_from_exception(exc: ProtocolError, request_id: int = -1) -> ErrorMessage:
-    """The ``ErrorMessage`` that answers a refused frame (message cut to ``MAX_ERROR_MESSAGE_CHARS``)."""
-    text = str(exc)
-    if len(text) > MAX_ERROR_MESSAGE_CHARS:
-        text = text[: MAX_ERROR_MESSAGE_CHARS - 3] + "..."
-    return ErrorMessage(code=ErrorCode(exc.code), message=text, request_id=request_id)
-
-
-# ------------------------------------------------------------------------ message codec
 
 
 def encode(message: Message) -> bytes:

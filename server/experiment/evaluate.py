@@ -15,7 +15,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from server.core.episode_format import EpisodeSource, read_header_footer
+from server.core.episode_format import EpisodeSource
+from server.core.episode_reader import read_header_footer
 from server.experiment.sim_station import SimClock, completed_episode, fresh_episode_id, make_station
 from server.lab.rollouts import EvaluationSummary, RolloutResult, summarise
 

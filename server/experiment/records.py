@@ -14,7 +14,8 @@ from typing import Any
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from server.core.episode_format import EPISODE_SUFFIX, read_header_footer
+from server.core.episode_format import EPISODE_SUFFIX
+from server.core.episode_reader import read_header_footer
 from server.experiment.config import ExperimentConfig
 from server.experiment.paths import Paths
 from server.lab.db import (

@@ -18,7 +18,8 @@ from pathlib import Path
 from typing import Any, Final
 
 from server.core.arbitration import ArbitrationConfig, TrainingTarget
-from server.core.episode_format import EPISODE_SUFFIX, read_header_footer
+from server.core.episode_format import EPISODE_SUFFIX
+from server.core.episode_reader import read_header_footer
 from server.station.settings import BrokerConfig, LoopConfig, StationConfig
 
 IMAGE_SUFFIX: Final = "_image"  # robot_adapters.mujoco_sim names a rendered camera's key so

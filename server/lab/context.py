@@ -18,7 +18,8 @@ from typing import Any, Final, Protocol
 
 from sqlalchemy import select
 
-from server.core.episode_format import EpisodeFormatError, read_episode
+from server.core.episode_format import EpisodeFormatError
+from server.core.episode_reader import read_episode
 from server.core.episode_validation import MAX_REASON_CHARS
 from server.lab.auth import AuthService, load_or_create_staff_token
 from server.lab.db import (

@@ -38,7 +38,8 @@ from typing import Any
 import h5py
 import numpy as np
 
-from server.core.episode_format import COLUMN_NAMES, Episode, EpisodeSource, read_episode
+from server.core.episode_format import COLUMN_NAMES, Episode, EpisodeSource
+from server.core.episode_reader import read_episode
 from server.lab.db import Conflict, EpisodeRow, EpisodeStatus
 
 EXPORTED_STATUSES = (

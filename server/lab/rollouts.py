@@ -25,14 +25,8 @@ import numpy.typing as npt
 
 from robot_adapters.base import RobotAdapter
 from server.core.arbitration import DofGroups
-from server.core.episode_format import (
-    EPISODE_SUFFIX,
-    EpisodeFooter,
-    EpisodeHeader,
-    EpisodeSource,
-    EpisodeWriter,
-    TickRecord,
-)
+from server.core.episode_format import EPISODE_SUFFIX, EpisodeFooter, EpisodeHeader, EpisodeSource, TickRecord
+from server.core.episode_writer import EpisodeWriter
 from server.core.policy import Observation, Policy
 
 ProgressCallback = Callable[[float, str], None]

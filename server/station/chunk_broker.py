@@ -372,13 +372,41 @@ class ChunkBroker(Policy):
         except Exception as exc:  # a dead worker is reported by the next infer
             self._last_error = f"reset failed: {type(exc).__name__}: {exc}"
 
+    def _heartbeat(self, epoch: int) -> None:
+        """An idle check of the policy (broker thread, never the loop's): a failure is reported
+        like a failed request; the next success clears it."""
+        try:
+            with self._call_lock:
+                self.policy.check_alive()
+        except Exception as exc:
+            error = f"{type(exc).__name__}: {exc}"
+            with self._cond:
+                if epoch == self._epoch and self._job is None:
+                    self._last_error = f"heartbeat failed: {error}"
+            return
+        with self._cond:
+            if self._last_error.startswith("heartbeat failed"):
+                self._last_error = ""
+
     def _worker(self) -> None:
         while True:
             with self._cond:
+                idle_since = self._clock()
                 while not self._stopping and self._job is None and not self._reset_wanted:
-                    self._cond.wait()
+                    beat = self.config.heartbeat_s
+                    if beat > 0 and self._clock() - idle_since >= beat:
+                        break
+                    self._cond.wait(timeout=beat if beat > 0 else None)
                 if self._stopping:
                     return
+                if self._job is None and not self._reset_wanted:
+                    heartbeat_epoch = self._epoch
+                    self._cond.release()
+                    try:
+                        self._heartbeat(heartbeat_epoch)
+                    finally:
+                        self._cond.acquire()
+                    continue
                 reset = self._reset_wanted
                 self._reset_wanted = False
                 job = self._job

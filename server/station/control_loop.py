@@ -24,8 +24,6 @@ every checkpoint whose actions the episode executed.
 from __future__ import annotations
 
 import logging
-import math
-import queue
 import threading
 import time
 from collections.abc import Callable, Mapping
@@ -44,12 +42,15 @@ from server.core.protocol import StateSnapshot
 from server.station.camera_hub import CameraHub
 from server.station.chunk_broker import ChunkBroker, PolicyStep
 from server.station.loop_cameras import LoopCameras
+from server.station.loop_commands import CommandQueue
 from server.station.loop_snapshot import SnapshotContext, build_snapshot, raise_thread_priority
 from server.station.loop_types import EpisodeRun, EpisodeSummary, TickObserver, TickStats
 from server.station.operator_session import OperatorSessions
 from server.station.recorder import Recorder
 from server.station.settings import StationConfig
 from server.station.thread_usage import thread_usage
+from server.station.tick_record import human_action, tick_record
+from server.station.tick_schedule import TickSchedule
 
 log = logging.getLogger(__name__)
 
@@ -86,7 +87,7 @@ class ControlLoop:
         self._publish = publish
         self.observer = observer
         self._clock = clock
-        self._commands: queue.SimpleQueue[tuple[LoopCommand, Future[object]]] = queue.SimpleQueue()
+        self._commands: CommandQueue[ControlLoop] = CommandQueue()
         self.mode = mode_from_name(config.mode)
         groups = config.arbitration.groups
         self._state = ArbitrationState.initial(groups)
@@ -113,22 +114,11 @@ class ControlLoop:
 
     def post(self, command: LoopCommand) -> Future[object]:
         """Queue ``command`` for the loop thread; the future holds its result or exception."""
-        future: Future[object] = Future()
-        self._commands.put((command, future))
-        return future
+        return self._commands.post(command)
 
     def run_commands(self) -> None:
-        while True:
-            try:
-                command, future = self._commands.get_nowait()
-            except queue.Empty:
-                return
-            if not future.set_running_or_notify_cancel():
-                continue
-            try:
-                future.set_result(command(self))
-            except Exception as exc:  # the caller gets it; the loop goes on
-                future.set_exception(exc)
+        """Run the posted commands (the loop thread, or the caller's when not real-time)."""
+        self._commands.run(self)
 
     # ---------------------------------------------------------------- episodes (loop thread)
 
@@ -171,30 +161,11 @@ class ControlLoop:
             success, highest = progress.success, progress.highest_subtask
         except AdapterError as exc:
             log.warning("progress() failed at episode end: %s", exc)
-        metadata: dict[str, Any] = {
-            "policy_unavailable_ticks": run.n_unavailable,
-            "overruns": run.n_overruns,
-        }
-        if self.cameras.hub is not None:
-            metadata["camera_stale_ticks"] = run.n_camera_stale
-        if run.hold_reasons:
-            metadata["hold_reasons"] = sorted(run.hold_reasons)
-        metadata["checkpoint_ids"] = list(run.checkpoint_ids)
+        metadata = run.footer_metadata(cameras=self.cameras.hub is not None)
         footer = EpisodeFooter(run.n_ticks, time.time(), reason, success, highest, metadata)
         self.recorder.finish(footer, kind, run.header.episode_id)
         self._safe_hold()
-        return EpisodeSummary(
-            run.header.episode_id,
-            run.path,
-            run.n_ticks,
-            interrupted=kind == "interrupted",
-            reason=reason,
-            policy_unavailable_ticks=run.n_unavailable,
-            overruns=run.n_overruns,
-            success=success,
-            highest_subtask=highest,
-            failed=kind == "failed",
-        )
+        return run.summary(reason, kind, success, highest)
 
     def end_failed_episode(self, episode_id: str) -> None:
         """End ``episode_id`` if it is running and the recorder failed it (else nothing)."""
@@ -232,31 +203,16 @@ class ControlLoop:
 
     def run(self, stop: threading.Event) -> None:
         """Tick until ``stop`` is set; the robot is held however this returns."""
-        period_s = self.config.loop.period_s
-        spin_s = self.config.loop.spin_s
         if self.config.loop.realtime_priority is not None:
             raise_thread_priority(self.config.loop.realtime_priority)
-        deadline_s = self._clock()
+        schedule = TickSchedule(self.config.loop, self._clock)
         try:
             while not stop.is_set():
                 if self._reanchor:
-                    deadline_s = self._clock()
+                    schedule.reanchor()
                     self._reanchor = False
-                if self.config.loop.realtime:
-                    remaining_s = deadline_s - self._clock()
-                    if remaining_s > spin_s:
-                        time.sleep(remaining_s - spin_s)
-                    while self._clock() < deadline_s:
-                        pass
-                now_s = self._clock()
-                lateness_s = now_s - deadline_s if self.config.loop.realtime else 0.0
-                missed = 0
-                if lateness_s > self.config.loop.resync_s:
-                    missed = math.floor(lateness_s / period_s)
-                    deadline_s += missed * period_s
-                    lateness_s = now_s - deadline_s
-                self.tick(now_s, lateness_s, missed)
-                deadline_s += period_s
+                self.tick(*schedule.wait())
+                schedule.advance()
         finally:
             self._safe_hold()
             if self.episode is not None:
@@ -342,12 +298,7 @@ class ControlLoop:
             step = self.broker.step(self.global_tick, observation, already_pushed=primed)
         self._observation = observation
         view = self.sessions.latest_input(now_s)
-        human = np.zeros(self.config.arbitration.groups.action_dim)
-        gripper_active = False
-        if view.value is not None:
-            human[:6] = view.value.twist
-            human[6] = view.value.gripper
-            gripper_active = view.value.gripper_active
+        human, gripper_active = human_action(view, self.config.arbitration.groups.action_dim)
         input_latency: float | None = None
         if step.action is None:
             self._safe_hold()
@@ -357,7 +308,6 @@ class ControlLoop:
             executed = np.zeros_like(human)
             executed[6] = self._last_gripper
             result = None
-            blended = target = executed
         else:
             result = arbitrate(
                 human if view.value is not None else None,
@@ -378,35 +328,21 @@ class ControlLoop:
                 run.checkpoint_ids.append(step.checkpoint_id)
             executed = np.asarray(sent.action, dtype=np.float64)
             self._last_gripper = float(executed[6])
-            blended, target = result.blended, result.training_target
         if overrun:
             run.n_overruns += 1
-        n_groups = self.config.arbitration.groups.count
-        frame_index, frame_ages = self.cameras.record_fields()
-        record = TickRecord(
-            tick=run.n_ticks,
-            t_monotonic_s=now_s,
-            t_wall_s=time.time(),
-            # camera frames are read-only and shared; the recorder encodes them on its thread
-            observation={k: v if k in frame_ages else np.array(v, copy=True) for k, v in observation.items()},
-            human_action=human,
-            human_present=view.value is not None,
-            policy_action=step.action.copy() if step.action is not None else np.zeros_like(human),
-            policy_available=step.action is not None,
-            blended_action=np.asarray(blended, dtype=np.float64),
-            executed_action=executed,
-            training_target=np.asarray(target, dtype=np.float64),
-            similarity=result.similarity if result is not None else np.ones(n_groups),
-            magnitude=result.magnitude if result is not None else np.zeros(n_groups),
-            alpha_target=result.alpha_target if result is not None else self._state.alpha.copy(),
-            alpha=result.alpha if result is not None else self._state.alpha.copy(),
-            intervening=result.intervening if result is not None else np.zeros(n_groups, dtype=bool),
-            confidence=step.confidence,
-            holding=step.action is None,
-            overrun=overrun,
-            lateness_s=max(0.0, lateness_s),
-            image_frame_index=frame_index,
-            image_age_s=frame_ages,
+        record = tick_record(
+            run.n_ticks,
+            now_s,
+            observation,
+            human,
+            view.value is not None,
+            step,
+            result,
+            executed,
+            self._state.alpha,
+            overrun,
+            lateness_s,
+            self.cameras.record_fields(),
         )
         self.recorder.append(record)
         run.n_ticks += 1

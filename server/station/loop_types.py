@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Protocol
+from typing import Any, Protocol
 
 from server.core.episode_format import EpisodeHeader
 from server.station.thread_usage import ZERO_USAGE, ThreadUsage
@@ -50,6 +50,34 @@ class EpisodeRun:
     hold_reasons: set[str] = field(default_factory=set)
     checkpoint_ids: list[str] = field(default_factory=list)  # of the chunks executed, first use order
     n_camera_stale: int = 0  # ticks held because a camera was stale
+
+    def footer_metadata(self, cameras: bool) -> dict[str, Any]:
+        """The footer's metadata: hold and overrun counts, hold reasons, checkpoints executed."""
+        metadata: dict[str, Any] = {
+            "policy_unavailable_ticks": self.n_unavailable,
+            "overruns": self.n_overruns,
+        }
+        if cameras:
+            metadata["camera_stale_ticks"] = self.n_camera_stale
+        if self.hold_reasons:
+            metadata["hold_reasons"] = sorted(self.hold_reasons)
+        metadata["checkpoint_ids"] = list(self.checkpoint_ids)
+        return metadata
+
+    def summary(self, reason: str, kind: str, success: bool | None, highest: int | None) -> EpisodeSummary:
+        """The summary of the episode ended for ``reason`` (``kind``: stopped, interrupted, failed)."""
+        return EpisodeSummary(
+            self.header.episode_id,
+            self.path,
+            self.n_ticks,
+            interrupted=kind == "interrupted",
+            reason=reason,
+            policy_unavailable_ticks=self.n_unavailable,
+            overruns=self.n_overruns,
+            success=success,
+            highest_subtask=highest,
+            failed=kind == "failed",
+        )
 
 
 @dataclass(frozen=True)

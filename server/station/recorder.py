@@ -35,10 +35,10 @@ from server.core.episode_format import (
     EpisodeFooter,
     EpisodeFormatError,
     EpisodeHeader,
-    EpisodeWriter,
     TickRecord,
 )
 from server.core.episode_records import RecordWriteError
+from server.core.episode_writer import EpisodeWriter
 from server.station.recorder_health import (
     RecorderConfig,
     RecorderHealth,

@@ -27,11 +27,10 @@ from server.core.episode_format import (
     EpisodeFormatError,
     EpisodeHeader,
     EpisodeSource,
-    EpisodeWriter,
     TickRecord,
-    append_footer,
-    read_episode,
 )
+from server.core.episode_reader import read_episode
+from server.core.episode_writer import EpisodeWriter, append_footer
 
 log = logging.getLogger(__name__)
 PROBE_PREFIX: Final = ".recorder-probe-"  # never a valid episode id (ids cannot start with ".")

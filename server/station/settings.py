@@ -107,6 +107,9 @@ class BrokerConfig:
     """Infer inline on the loop's thread (deterministic non-real-time runs)."""
     hold_on_failure: bool = True
     """On a failure drop the buffered chunk and hold at once (else finish it)."""
+    heartbeat_s: float = 1.0
+    """While no chunk is asked for (no episode), check the policy (``check_alive``) this often, so a
+    worker that died while the station was idle shows in /healthz; 0: never [s]."""
 
     def __post_init__(self) -> None:
         if self.replan_every is not None and self.replan_every < 1:
@@ -120,6 +123,8 @@ class BrokerConfig:
         for name in ("initial_latency_s", "request_timeout_s", "retry_backoff_s", "max_backoff_s"):
             _positive(name, getattr(self, name))
         _positive("first_chunk_timeout_s", self.first_chunk_timeout_s)
+        if not (math.isfinite(self.heartbeat_s) and self.heartbeat_s >= 0):
+            raise ValueError(f"heartbeat_s must be >= 0 seconds, got {self.heartbeat_s!r}")
 
 
 @dataclass(frozen=True)

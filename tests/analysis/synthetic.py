@@ -16,7 +16,8 @@ import numpy as np
 import numpy.typing as npt
 
 from server.core.arbitration import ArbitrationConfig, ArbitrationState, arbitrate, mode_from_name
-from server.core.episode_format import EpisodeFooter, EpisodeHeader, EpisodeSource, EpisodeWriter, TickRecord
+from server.core.episode_format import EpisodeFooter, EpisodeHeader, EpisodeSource, TickRecord
+from server.core.episode_writer import EpisodeWriter
 
 Array = npt.NDArray[Any]
 

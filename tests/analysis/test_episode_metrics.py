@@ -18,7 +18,8 @@ from server.analysis.episode_metrics import (
 )
 from server.analysis.interventions import Intervention
 from server.analysis.results import ExperimentResults, alpha_by_method, success_table
-from server.core.episode_format import EpisodeFooter, EpisodeSource, read_episode
+from server.core.episode_format import EpisodeFooter, EpisodeSource
+from server.core.episode_reader import read_episode
 from tests.analysis.synthetic import RATE_HZ, arbitrated_columns, demo_columns, header, write_columns
 
 FOOTER = EpisodeFooter(n_ticks=0, ended_unix_s=0.0, reason="stopped")

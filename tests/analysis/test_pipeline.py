@@ -9,7 +9,8 @@ import pytest
 
 from server.analysis import AnalysisError
 from server.analysis.pipeline import analyze_episodes, load_episodes
-from server.core.episode_format import EpisodeFooter, EpisodeSource, read_episode, read_header_footer
+from server.core.episode_format import EpisodeFooter, EpisodeSource
+from server.core.episode_reader import read_episode, read_header_footer
 from tests.analysis.synthetic import arbitrated_columns, header, write_columns
 
 

@@ -11,7 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from server.core.episode_format import EpisodeSource, iter_episodes
+from server.core.episode_format import EpisodeSource
+from server.core.episode_reader import iter_episodes
 from server.experiment.config import SeedPlan, profile
 from server.experiment.runner import ExperimentRunner, Ledger, Paths
 

@@ -9,7 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from server.core.episode_format import EpisodeSource, iter_episodes
+from server.core.episode_format import EpisodeSource
+from server.core.episode_reader import iter_episodes
 from server.experiment.config import profile
 from server.experiment.runner import ExperimentRunner, Ledger, Paths
 from server.experiment.sim_station import SimCameraError, SimCameras

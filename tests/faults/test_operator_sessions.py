@@ -18,7 +18,7 @@ import numpy as np
 import numpy.typing as npt
 import pytest
 
-from server.core.episode_format import read_episode
+from server.core.episode_reader import read_episode
 from server.core.protocol import (
     Ack,
     ErrorCode,

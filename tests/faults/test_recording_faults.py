@@ -19,7 +19,8 @@ import pytest
 from fastapi.testclient import TestClient
 
 from robot_adapters.fake import FakeAdapter
-from server.core.episode_format import EpisodeSource, read_episode
+from server.core.episode_format import EpisodeSource
+from server.core.episode_reader import read_episode
 from server.core.policy import ActionChunk, Observation
 from server.lab.app import create_app
 from server.station.loop_types import TickObserver

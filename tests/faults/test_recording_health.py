@@ -17,7 +17,8 @@ import pytest
 from fastapi.testclient import TestClient
 
 from robot_adapters.fake import FakeAdapter
-from server.core.episode_format import EPISODE_SUFFIX, EpisodeSource, read_episode
+from server.core.episode_format import EPISODE_SUFFIX, EpisodeSource
+from server.core.episode_reader import read_episode
 from server.lab.app import create_app
 from server.lab.context import LabConfig, LabContext, record_episode_event
 from server.lab.db import Base, Database, EpisodeRow, EpisodeStatus

@@ -21,7 +21,7 @@ from fastapi.routing import APIRoute, iter_route_contexts
 from fastapi.testclient import TestClient
 
 from robot_adapters.fake import FakeAdapter
-from server.core.episode_format import read_episode
+from server.core.episode_reader import read_episode
 from server.lab.app import create_app
 from server.station.loop_types import TickObserver
 from server.station.settings import ServerSettings, StationConfig

@@ -93,13 +93,8 @@ def _episode_bytes() -> tuple[bytes, dict[str, Any]]:
     """A small episode written by the Python writer (two tick blocks and a footer)."""
     import tempfile
 
-    from server.core.episode_format import (
-        EpisodeFooter,
-        EpisodeHeader,
-        EpisodeSource,
-        EpisodeWriter,
-        TickRecord,
-    )
+    from server.core.episode_format import EpisodeFooter, EpisodeHeader, EpisodeSource, TickRecord
+    from server.core.episode_writer import EpisodeWriter
 
     header = EpisodeHeader(
         episode_id="fixture",

@@ -8,7 +8,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from server.core.episode_format import EpisodeFooter, EpisodeHeader, EpisodeSource, EpisodeWriter, TickRecord
+from server.core.episode_format import EpisodeFooter, EpisodeHeader, EpisodeSource, TickRecord
+from server.core.episode_writer import EpisodeWriter
 
 GROUPS = ("xy", "z", "rpy")
 STEP_M = 0.015  # position change per unit action per tick (m)

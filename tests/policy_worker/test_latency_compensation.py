@@ -23,7 +23,7 @@ import pytest
 from policy_worker.client import RemotePolicy
 from policy_worker.worker import PolicyWorker, WorkerThread
 from policy_worker.worker_config import WorkerConfig
-from server.core.episode_format import iter_episodes
+from server.core.episode_reader import iter_episodes
 from server.core.policy import ActionChunk, Observation, Policy, PolicySpec
 from server.station.chunk_broker import ChunkBroker
 from server.station.settings import BrokerConfig

@@ -15,7 +15,7 @@ from policy_worker.config import PRESETS, TrainConfig, preset
 from policy_worker.dataset import EpisodeDataset
 from policy_worker.errors import ConfigError
 from policy_worker.local_policy import LocalDiffusionPolicy
-from server.core.episode_format import iter_episodes
+from server.core.episode_reader import iter_episodes
 from tests.policy_worker.visual import IMAGE_KEYS, IMAGE_PX
 
 pytestmark = pytest.mark.slow  # rendering the demonstrations on a CPU takes ~30 s

@@ -13,7 +13,8 @@ from robot_adapters.expert_registry import make_expert
 from robot_adapters.experts import ExpertError, LiftExpert
 from robot_adapters.mujoco_sim import MujocoAdapter, MujocoConfig
 from server.cli.main import SUBCOMMANDS
-from server.core.episode_format import EpisodeSource, read_episode
+from server.core.episode_format import EpisodeSource
+from server.core.episode_reader import read_episode
 
 pytest.importorskip("robosuite")
 

@@ -13,7 +13,7 @@ from fastapi.testclient import TestClient
 from starlette.websockets import WebSocketDisconnect
 
 from robot_adapters.fake import FakeAdapter
-from server.core.episode_format import read_episode
+from server.core.episode_reader import read_episode
 from server.core.protocol import (
     PROTOCOL_VERSION,
     Ack,

@@ -15,7 +15,8 @@ import pytest
 
 from robot_adapters.fake import FakeAdapter, FakeConfig
 from server.core.arbitration import ArbitrationState, arbitrate, mode_from_name
-from server.core.episode_format import EpisodeSource, read_episode
+from server.core.episode_format import EpisodeSource
+from server.core.episode_reader import read_episode
 from server.core.protocol import OperatorInput
 from server.station.operator_session import ClientInfo, InputOutcome
 from server.station.recorder import EpisodeEvent

@@ -10,12 +10,10 @@ from server.core.episode_format import (
     EpisodeFormatError,
     EpisodeHeader,
     EpisodeSource,
-    EpisodeWriter,
     TickRecord,
-    append_footer,
-    iter_episodes,
-    read_episode,
 )
+from server.core.episode_reader import iter_episodes, read_episode
+from server.core.episode_writer import EpisodeWriter, append_footer
 
 HEADER = EpisodeHeader(
     episode_id="ep1",

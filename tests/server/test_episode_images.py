@@ -23,13 +23,12 @@ from server.core.episode_format import (
     EpisodeFormatError,
     EpisodeHeader,
     EpisodeSource,
-    EpisodeWriter,
     TickRecord,
-    append_footer,
-    read_episode,
 )
 from server.core.episode_images import decode_jpeg, encode_jpeg
+from server.core.episode_reader import read_episode
 from server.core.episode_records import encode_record
+from server.core.episode_writer import EpisodeWriter, append_footer
 
 ROOT = Path(__file__).resolve().parents[2]
 KEYS = ("external_image", "wrist_image")

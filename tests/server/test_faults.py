@@ -13,7 +13,8 @@ from pathlib import Path
 import numpy as np
 
 from robot_adapters.fake import FakeAdapter, FakeConfig
-from server.core.episode_format import EpisodeSource, read_episode
+from server.core.episode_format import EpisodeSource
+from server.core.episode_reader import read_episode
 from server.station.recorder import Recorder
 from server.station.settings import BrokerConfig, LoopConfig, StationConfig
 from server.station.station import Station

@@ -28,7 +28,8 @@ from fastapi.testclient import TestClient
 
 from robot_adapters.expert_registry import make_expert
 from robot_adapters.mujoco_sim import MujocoAdapter, MujocoConfig
-from server.core.episode_format import EpisodeSource, read_episode
+from server.core.episode_format import EpisodeSource
+from server.core.episode_reader import read_episode
 from server.core.protocol import Ack, OperatorAction, OperatorCommand, OperatorInput, StateSnapshot, encode
 from server.lab.app import create_app
 from server.station.loop_types import TickObserver

@@ -25,7 +25,8 @@ from fastapi.testclient import TestClient
 from robot_adapters.cameras import FakeFrameSource, ThreadedCamera, make_frame_source, read_stamp
 from server.cli.station_build import build_adapter, build_policy
 from server.cli.station_file import load_station_file
-from server.core.episode_format import Episode, read_episode
+from server.core.episode_format import Episode
+from server.core.episode_reader import read_episode
 from server.lab.app import create_app
 from server.station.camera_hub import CameraHub
 from server.station.loop_types import TickObserver

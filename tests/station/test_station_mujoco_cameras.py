@@ -18,7 +18,8 @@ from robot_adapters.cameras import StampUnreadable, read_stamp
 from server.cli.station_build import build_adapter, build_cameras, build_policy
 from server.cli.station_file import setup_from_table
 from server.cli.station_setup import checked
-from server.core.episode_format import EpisodeSource, read_episode
+from server.core.episode_format import EpisodeSource
+from server.core.episode_reader import read_episode
 from server.station.station import Station
 
 

@@ -38,7 +38,8 @@ from policy_worker.errors import RemotePolicyError
 from robot_adapters.cameras import read_stamp
 from server.cli.station_build import build_adapter, build_cameras, build_policy
 from server.cli.station_file import load_station_file
-from server.core.episode_format import EpisodeSource, read_episode
+from server.core.episode_format import EpisodeSource
+from server.core.episode_reader import read_episode
 from server.core.protocol import OperatorInput
 from server.station.operator_session import ClientInfo
 from server.station.station import Station

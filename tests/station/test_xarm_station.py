@@ -31,7 +31,8 @@ from robot_adapters.xarm import XArmAdapter
 from robot_adapters.xarm_sdk_fake import FakeArmFactory, FakeXArmAPI, SdkCall
 from server.cli.station_build import build_adapter, build_policy
 from server.cli.station_file import load_station_file
-from server.core.episode_format import Episode, read_episode
+from server.core.episode_format import Episode
+from server.core.episode_reader import read_episode
 from server.core.policy import Policy
 from server.core.protocol import Ack, OperatorAction, OperatorCommand, OperatorInput, encode
 from server.lab.app import create_app

@@ -11,7 +11,7 @@ from server.lab.jobs import JobFailed, ProgressReporter
 
 def count_ticks(report: ProgressReporter, *, paths: list[str]) -> dict[str, Any]:
     """A real small job: read episode files, report progress per file, return tick counts."""
-    from server.core.episode_format import read_episode
+    from server.core.episode_reader import read_episode
 
     counts = {}
     for i, path in enumerate(paths):

@@ -15,7 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from server.core.episode_format import EpisodeFooter, EpisodeHeader, EpisodeSource, EpisodeWriter, TickRecord
+from server.core.episode_format import EpisodeFooter, EpisodeHeader, EpisodeSource, TickRecord
+from server.core.episode_writer import EpisodeWriter
 
 OBS_SHAPES = {"robot0_eef_pos": (3,), "object-state": (6,)}
 GROUPS = ("xy", "z", "rot")

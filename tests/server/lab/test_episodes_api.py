@@ -6,7 +6,8 @@ from pathlib import Path
 
 from fastapi.testclient import TestClient
 
-from server.core.episode_format import EpisodeSource, read_episode
+from server.core.episode_format import EpisodeSource
+from server.core.episode_reader import read_episode
 from server.lab.context import LabContext
 from server.lab.db import EpisodeRow, EpisodeStatus
 from tests.server.lab.conftest import STAFF_TOKEN, collect, make_app, new_round, ok

@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
-from server.core.episode_format import COLUMN_NAMES, EpisodeSource, read_episode
+from server.core.episode_format import COLUMN_NAMES, EpisodeSource
+from server.core.episode_reader import read_episode
 from server.lab.context import LabContext
 from server.lab.db import EpisodeRow, EpisodeStatus, Round, fetch
 from server.lab.export_hdf5 import EpisodeLabels, ExportError, export_episodes

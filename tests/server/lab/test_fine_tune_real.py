@@ -3,7 +3,6 @@ autonomous evaluation of the new checkpoint on the MuJoCo adapter, both started 
 
 from __future__ import annotations
 
-import os
 import time
 from collections.abc import Iterator
 from dataclasses import replace
@@ -13,7 +12,8 @@ from typing import Any
 import pytest
 from fastapi.testclient import TestClient
 
-from server.core.episode_format import EpisodeSource, read_episode
+from server.core.episode_format import EpisodeSource
+from server.core.episode_reader import read_episode
 from server.lab.context import DEFAULT_EVALUATE_TARGET, DEFAULT_FINE_TUNE_TARGET, LabContext
 from tests.server.lab.conftest import STAFF_TOKEN, collect, make_app, new_round, ok
 from tests.server.lab.standins import StandInStation, write_synthetic_episode
@@ -41,9 +41,6 @@ def _poll(client: TestClient, job_id: int, timeout_s: float = 150.0) -> tuple[di
             return state, progress
         time.sleep(0.2)
     raise AssertionError(f"job {job_id} did not finish")
-
-
-SIM_TESTS_ENV = "BLENDAGGER_LAB_SIM_TESTS"
 
 
 @pytest.fixture
@@ -103,10 +100,7 @@ def test_fine_tune_job_with_the_real_trainer(lift_client: TestClient, tmp_path: 
     _fine_tune(lift_client, tmp_path)
 
 
-@pytest.mark.slow
-@pytest.mark.skipif(
-    not os.environ.get(SIM_TESTS_ENV), reason=f"1-2 min on a shared CPU: set {SIM_TESTS_ENV}=1"
-)
+@pytest.mark.slow  # 1-2 min on a shared CPU; part of the suite (deselect with -m "not slow")
 def test_evaluation_job_in_mujoco_after_fine_tuning(lift_client: TestClient, tmp_path: Path) -> None:
     client = lift_client
     round_ = _fine_tune(client, tmp_path)

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from robot_adapters.fake import FakeAdapter
-from server.core.episode_format import EpisodeSource, read_episode
+from server.core.episode_format import EpisodeSource
+from server.core.episode_reader import read_episode
 from server.lab.rollouts import RolloutConfig, RolloutRecording, RolloutResult, run_rollouts, summarise
 from tests.server.lab.policies import ReachPolicy
 
