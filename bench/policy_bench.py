@@ -4,7 +4,7 @@ Run: ``.venv/bin/python bench/policy_bench.py`` (``--quick`` for a short run, ``
 Prints (1) chunk inference p50/p99 (batch 1, 16 DDIM steps, CPU) for ``cpu-small`` and
 ``paper-real`` (random weights: latency does not depend on them), (2) confidence-query p50/p99
 at 1e4, 1e5, 1e6 embeddings of dimension 512, exact (faiss IndexFlatL2) and approximate (HNSW,
-hnswlib), with recall@10 of the approximate index, (3) training samples per second.
+faiss IndexHNSWFlat), with recall@10 of the approximate index, (3) training samples per second.
 
 Embeddings for (2) are synthetic trajectories (random walks in a 16-D latent space mapped
 linearly to 512-D plus noise), like encoder features of consecutive observations; queries are
@@ -108,7 +108,8 @@ def _trajectories(n: int, dim: int, rng: np.random.Generator) -> npt.NDArray[Any
 
 def bench_knn(sizes: list[int], queries: int, exact_queries_1e6: int) -> None:
     import faiss
-    import hnswlib
+
+    from policy_worker.knn import hnsw_index
 
     faiss.omp_set_num_threads(1)  # one core per query, so CPU time is comparable
     print("== confidence query (10th-NN distance), dim 512, one query at a time, 1 thread ==")
@@ -133,14 +134,12 @@ def bench_knn(sizes: list[int], queries: int, exact_queries_1e6: int) -> None:
         print(f"{'':10s} exact CPU time {_percentiles(cpu)}")
         m, ef_c = cfg.hnsw_m, cfg.hnsw_ef_construction  # the product defaults
         t0 = time.perf_counter()
-        index = hnswlib.Index(space="l2", dim=512)
-        index.init_index(n, ef_construction=ef_c, M=m, random_seed=0)
-        index.add_items(data, np.arange(n))
+        index = hnsw_index(data, m, ef_c)
         build_hnsw = time.perf_counter() - t0
         flat = faiss.IndexFlatL2(512)
         flat.add(data)
-        for ef in sorted({cfg.hnsw_ef_search, 2 * cfg.hnsw_ef_search}):
-            index.set_ef(ef)
+        for ef in sorted({64, cfg.hnsw_ef_search, 2 * cfg.hnsw_ef_search}):
+            index.hnsw.efSearch = ef
             approx = KnnUncertainty(data, Calibration(10, 0.0, 1.0, "hnsw", n, 512, None), index)
             times, cpu = [], []
             for i in range(queries):

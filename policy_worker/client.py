@@ -116,6 +116,11 @@ class RemotePolicy(Policy):
                         raise PolicyConnectionError(f"connection to {self.url} lost: {exc}") from exc
             raise AssertionError("unreachable")  # pragma: no cover
 
+    def warning(self) -> str:
+        """The worker's standing caveat about its policy (its metadata's ``warning``), "" before
+        the first connection. No I/O: the metadata came with the connection."""
+        return self._metadata.warning if self._metadata is not None else ""
+
     def check_alive(self) -> None:
         """Connect if needed and wait for a websocket pong within ``timeout_s``; raises
         ``PolicyConnectionError`` or ``PolicyTimeout`` when the worker is not there."""
@@ -193,7 +198,12 @@ class RemotePolicy(Policy):
         reply = self._expect(self._request(lambda rid: p.InferRequest(rid, dict(observation))), p.InferReply)
         timings = {**reply.timings_ms, "roundtrip_ms": (time.perf_counter() - t0) * 1000.0}
         return ActionChunk(
-            np.asarray(reply.actions, dtype=np.float64), reply.confidence, timings, reply.checkpoint_id
+            np.asarray(reply.actions, dtype=np.float64),
+            reply.confidence,
+            timings,
+            reply.checkpoint_id,
+            knn_distance=reply.knn_distance,
+            knn_bounds=reply.knn_bounds,
         )
 
     def confidence(self, observation: Observation) -> float:

@@ -90,7 +90,7 @@ class KnnConfig:
 
     k: int = 10
     """The k of the k-th nearest training embedding."""
-    exact_max_size: int = 20_000  # above this, an HNSW index (hnswlib)
+    exact_max_size: int = 20_000  # above this, an HNSW index (faiss IndexHNSWFlat)
     low_percentile: float = 10.0  # of held-out-episode k-NN distances: u_hat = 0 below
     high_percentile: float = 99.0  # u_hat = 1 above
     calibration_samples: int = 2000
@@ -98,7 +98,7 @@ class KnnConfig:
     hnsw_m: int = 32  # 16 left ~30 % of queries on clustered trajectories with a far 10th NN
     hnsw_ef_construction: int = 200
     """HNSW build-time candidate list size."""
-    hnsw_ef_search: int = 128  # 64 gave recall@10 0.86 at 1e5 (bench/policy_bench.py)
+    hnsw_ef_search: int = 128  # faiss: recall@10 1.000 at 1e5 from 64 up (bench/policy_bench.py)
     recall_queries: int = 200
     """Queries of the HNSW recall check."""
 

@@ -1,4 +1,4 @@
-"""kNN uncertainty over the policy's observation embeddings (numpy, faiss, hnswlib; torch-free).
+"""kNN uncertainty over the policy's observation embeddings (numpy and faiss; torch-free).
 
 The uncertainty of an observation is the Euclidean distance d_k from its embedding to the k-th
 (k = 10) nearest training embedding, normalised to u_hat = clip((d_k - lo) / (hi - lo), 0, 1);
@@ -11,19 +11,24 @@ only the point itself out). lo and hi are the ``low_percentile`` (10) and ``high
 (99) of those distances: an observation as close to the data as 90 % of held-out training
 observations gets C = 1, one farther than 99 % of them gets C = 0.
 
-Search: exact (faiss ``IndexFlatL2``) up to ``exact_max_size`` embeddings, HNSW (hnswlib) above,
-whose recall@k against exact search is measured at build time and stored with the calibration.
+Search: exact (faiss ``IndexFlatL2``) up to ``exact_max_size`` embeddings, faiss's HNSW
+(``IndexHNSWFlat``) above, whose recall@k against exact search is measured at build time and
+stored with the calibration. faiss replaced hnswlib (no release since 2023): with the same
+M = 32, efConstruction = 200 on 1e5 x 512 trajectory embeddings, faiss reached recall@10 1.000 at
+efSearch 64-256 where hnswlib reached 0.963-0.975 (bench/policy_bench.py, docs/results/benchmarks.md).
+Checkpoints written with an hnswlib index (``hnsw.bin``) still load: their embeddings are searched
+exactly, with a warning, until the index is rebuilt.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import faiss
-import hnswlib
 import numpy as np
 import numpy.typing as npt
 
@@ -31,6 +36,8 @@ from policy_worker.config import KnnConfig
 from policy_worker.errors import CheckpointError, DatasetError
 
 Array = npt.NDArray[Any]
+log = logging.getLogger(__name__)
+HNSW_INDEX_FILE = "hnsw.faiss"
 _EXTRA_NEIGHBOURS = 64  # first guess of how many same-episode neighbours to skip
 
 
@@ -76,12 +83,8 @@ class KnnUncertainty:
         hnsw, recall, kind = None, None, "exact"
         if len(data) > config.exact_max_size:
             kind = "hnsw"
-            hnsw = hnswlib.Index(space="l2", dim=data.shape[1])
-            hnsw.init_index(
-                len(data), ef_construction=config.hnsw_ef_construction, M=config.hnsw_m, random_seed=seed
-            )
-            hnsw.add_items(data, np.arange(len(data)))
-            hnsw.set_ef(max(config.hnsw_ef_search, k))
+            hnsw = hnsw_index(data, config.hnsw_m, config.hnsw_ef_construction, seed)
+            hnsw.hnsw.efSearch = max(config.hnsw_ef_search, k)
             recall = measure_recall(hnsw, flat, data, k, config.recall_queries, rng)
         calibration = Calibration(k, float(low), high, kind, len(data), data.shape[1], recall)
         return cls(data, calibration, hnsw)
@@ -89,17 +92,23 @@ class KnnUncertainty:
     def kth_distance(self, queries: Array) -> Array:
         """(B, F) -> (B,) Euclidean distance to the k-th nearest training embedding."""
         q = np.ascontiguousarray(np.atleast_2d(queries), dtype=np.float32)
-        if self._hnsw is not None:
-            _, d2 = self._hnsw.knn_query(q, k=self.k)
-        else:
-            d2, _ = self._flat.search(q, self.k)
+        d2, _ = (self._hnsw if self._hnsw is not None else self._flat).search(q, self.k)
         out: Array = np.sqrt(np.maximum(d2[:, -1], 0.0))
         return out
 
+    @property
+    def bounds(self) -> tuple[float, float]:
+        """(lo, hi): the k-th NN distances that map to u_hat = 0 and u_hat = 1."""
+        return self.calibration.low, self.calibration.high
+
+    def normalise(self, distances: Array) -> Array:
+        """(B,) k-th NN distances -> (B,) u_hat = clip((d - lo) / (hi - lo), 0, 1)."""
+        c = self.calibration
+        return np.clip((np.asarray(distances, dtype=np.float64) - c.low) / (c.high - c.low), 0.0, 1.0)
+
     def uncertainty(self, queries: Array) -> Array:
         """(B, F) -> (B,) u_hat in [0, 1]."""
-        c = self.calibration
-        return np.clip((self.kth_distance(queries) - c.low) / (c.high - c.low), 0.0, 1.0)
+        return self.normalise(self.kth_distance(queries))
 
     def confidence(self, queries: Array) -> Array:
         return 1.0 - self.uncertainty(queries)
@@ -108,7 +117,7 @@ class KnnUncertainty:
         directory.mkdir(parents=True, exist_ok=True)
         np.save(directory / "embeddings.npy", self.embeddings)
         if self._hnsw is not None:
-            self._hnsw.save_index(str(directory / "hnsw.bin"))
+            faiss.write_index(self._hnsw, str(directory / HNSW_INDEX_FILE))
         (directory / "calibration.json").write_text(json.dumps(self.calibration.__dict__, indent=2))
 
     @classmethod
@@ -118,11 +127,19 @@ class KnnUncertainty:
             embeddings = np.load(directory / "embeddings.npy")
         except (OSError, TypeError, ValueError) as exc:
             raise CheckpointError(f"bad kNN index in {directory}: {exc}") from exc
-        hnsw = None
+        hnsw: Any = None
         if calibration.kind == "hnsw":
-            hnsw = hnswlib.Index(space="l2", dim=embeddings.shape[1])
-            hnsw.load_index(str(directory / "hnsw.bin"), max_elements=len(embeddings))
-            hnsw.set_ef(max(ef_search, calibration.k))
+            path = directory / HNSW_INDEX_FILE
+            if path.exists():
+                try:
+                    hnsw = faiss.read_index(str(path))
+                except RuntimeError as exc:
+                    raise CheckpointError(f"bad kNN index {path}: {exc}") from exc
+                if hnsw.ntotal != len(embeddings) or hnsw.d != embeddings.shape[1]:
+                    raise CheckpointError(f"kNN index {path} does not match embeddings.npy")
+                hnsw.hnsw.efSearch = max(ef_search, calibration.k)
+            else:  # written with hnswlib (before faiss's HNSW): exact search gives the same answers
+                log.warning("%s has no %s (an hnswlib index): searching exactly", directory, HNSW_INDEX_FILE)
         return cls(embeddings, calibration, hnsw)
 
 
@@ -153,6 +170,19 @@ def _held_out_kth(flat: Any, data: Array, episodes: Array, sample: Array, k: int
     return out
 
 
+def hnsw_index(data: Array, m: int, ef_construction: int, seed: int = 0) -> Any:
+    """A faiss ``IndexHNSWFlat`` over ``data`` (N, F); built with faiss's OpenMP threads.
+
+    faiss's HNSW build takes no seed (level assignment uses a fixed internal one), so ``seed``
+    only documents intent: the same data gives the same graph.
+    """
+    del seed
+    index = faiss.IndexHNSWFlat(data.shape[1], m)
+    index.hnsw.efConstruction = ef_construction
+    index.add(np.ascontiguousarray(data, dtype=np.float32))
+    return index
+
+
 def measure_recall(
     hnsw: Any, flat: Any, data: Array, k: int, n_queries: int, rng: np.random.Generator
 ) -> float:
@@ -161,6 +191,6 @@ def measure_recall(
     scale = float(data.std()) * 0.05
     queries = (data[picks] + rng.normal(0.0, scale, size=data[picks].shape)).astype(np.float32)
     _, exact = flat.search(queries, k)
-    approx, _ = hnsw.knn_query(queries, k=k)
+    _, approx = hnsw.search(queries, k)
     hits = sum(len(set(a.tolist()) & set(e.tolist())) for a, e in zip(approx, exact, strict=True))
     return hits / (len(queries) * k)

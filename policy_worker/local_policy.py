@@ -144,13 +144,17 @@ class LocalDiffusionPolicy(Policy):
             t_den = _ms(t1)
             embedding = features[:, -1].cpu().numpy()
         t2 = time.perf_counter()
-        u_hat = float(self.checkpoint.knn.uncertainty(embedding)[0])
+        knn = self.checkpoint.knn
+        distance = knn.kth_distance(embedding)  # (1,)
+        u_hat = float(knn.normalise(distance)[0])
         timings = {"encode_ms": t_enc, "denoise_ms": t_den, "knn_ms": _ms(t2), "total_ms": _ms(t0)}
         return ActionChunk(
             actions=np.clip(actions.astype(np.float64), -1.0, 1.0),
             confidence=1.0 - u_hat,
             timings_ms=timings,
             checkpoint_id=self._spec.checkpoint_id,
+            knn_distance=float(distance[0]),
+            knn_bounds=knn.bounds,
         )
 
     def infer(self, history: list[Observation]) -> ActionChunk:

@@ -34,7 +34,8 @@ class RangeNormalizer:
         return cls((high + low) / 2.0, half)
 
     def normalize(self, x: Array) -> Array:
-        return ((x - self.centre) / self.half_range).astype(np.float32)
+        out: Array = ((x - self.centre) / self.half_range).astype(np.float32)
+        return out
 
     def unnormalize(self, x: Array) -> Array:
         return x * self.half_range + self.centre

@@ -17,8 +17,14 @@ frame from a connection until one is answered); the inference queue is FIFO, so 
 waits behind at most one request of each other. ``GET /healthz`` answers 200 with the loaded
 checkpoint id and the process id, without a key.
 
-Bonus, openpi compatibility: a frame that is a bare observation map (no ``"type"``), arrays
-(T_o, *shape) or (*shape), is answered openpi-style with ``{"actions", "server_timing"}``.
+openpi's protocol on the same port (``policy_worker.openpi_compat``): a frame that is a map
+without ``"type"`` is an openpi observation (keys mapped as that module documents; one
+observation (*shape) or a history (T, *shape)), answered with ``{"actions", "confidence",
+"server_timing"}``, so openpi's ``WebsocketClientPolicy`` works unchanged (its ``Api-Key`` header
+included). From its first such frame a connection follows openpi's error convention: a failed
+request is answered with a text frame saying why and the connection is closed with 1011, so the
+client raises instead of taking the error for actions. Connections that never sent one keep
+the project's typed ``ErrorMessage`` replies.
 """
 
 from __future__ import annotations
@@ -29,13 +35,13 @@ import logging
 import os
 import threading
 import time
+import traceback
 from collections.abc import Mapping
 from concurrent.futures import ThreadPoolExecutor
 from http import HTTPStatus
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 from websockets.asyncio.server import Server, ServerConnection, serve
 from websockets.exceptions import ConnectionClosed
 from websockets.frames import CloseCode
@@ -44,6 +50,7 @@ from websockets.http11 import Request, Response
 from policy_worker.checkpoint import resolve_checkpoint_path
 from policy_worker.errors import CheckpointError, CheckpointPathError, ObservationError
 from policy_worker.local_policy import LocalDiffusionPolicy
+from policy_worker.openpi_compat import ERROR_CLOSE_CODE, ERROR_CLOSE_REASON, policy_observation
 from policy_worker.worker_config import WorkerConfig, resolve_api_key, write_served_checkpoint
 from server.core import protocol as p
 from server.core.worker_auth import key_from_headers, key_matches
@@ -68,6 +75,7 @@ class PolicyWorker:
         self._load_pool = ThreadPoolExecutor(1, thread_name_prefix="policy-load")
         self._server: Server | None = None
         self._connections: set[ServerConnection] = set()
+        self._openpi_connections: set[ServerConnection] = set()  # they follow openpi's error convention
         self.port = config.port
 
     # ------------------------------------------------------------------ lifecycle
@@ -143,6 +151,7 @@ class PolicyWorker:
             n_action_steps=spec.n_action_steps,
             obs_history=spec.obs_history,
             observation_shapes=dict(spec.observation_shapes),
+            warning=self.policy.warning()[:500],
         )
 
     async def _handle(self, connection: ServerConnection) -> None:
@@ -176,29 +185,38 @@ class PolicyWorker:
             for task in running:  # queued inference of a gone client is dropped (a load completes)
                 task.cancel()
             self._connections.discard(connection)
+            self._openpi_connections.discard(connection)
 
     async def _answer_and_send(
         self, connection: ServerConnection, frame: str | bytes, slots: asyncio.Semaphore
     ) -> None:
         try:
-            await connection.send(await self._answer(frame))
+            reply = await self._answer(frame, connection)
+            await connection.send(reply)
+            if isinstance(reply, str):  # openpi's convention: the error as text, then close
+                await connection.close(ERROR_CLOSE_CODE, ERROR_CLOSE_REASON)
         except ConnectionClosed:
             pass
         finally:
             slots.release()
 
-    async def _answer(self, frame: str | bytes) -> bytes:
+    async def _answer(self, frame: str | bytes, connection: ServerConnection | None = None) -> bytes | str:
+        """The reply frame: binary, or text for a failed request of an openpi connection."""
         request_id = -1
         try:
             if isinstance(frame, str):
                 raise p.MalformedFrame("text frames are not accepted; send binary msgpack")
             payload = p.unpackb(frame, self.config.max_frame_bytes)
             if isinstance(payload, dict) and "type" not in payload:
+                if connection is not None:
+                    self._openpi_connections.add(connection)
                 return await self._answer_openpi(payload)
             message = _decode_payload(payload)
             request_id = int(getattr(message, "request_id", -1))
             return p.encode(await self._dispatch(message))
         except Exception as exc:  # the worker must survive anything one request does
+            if connection is not None and connection in self._openpi_connections:
+                return _openpi_error_text(exc)
             return p.encode(_error_reply(exc, request_id))
 
     async def _dispatch(self, message: p.Message) -> p.Message:
@@ -210,7 +228,14 @@ class PolicyWorker:
                 chunk = await loop.run_in_executor(self._infer_pool, policy.infer_stacked, obs)
                 timings = {**chunk.timings_ms, "server_ms": (time.perf_counter() - t0) * 1000.0}
                 return p.InferReply(
-                    rid, chunk.actions, chunk.confidence, 1.0 - chunk.confidence, timings, chunk.checkpoint_id
+                    rid,
+                    chunk.actions,
+                    chunk.confidence,
+                    1.0 - chunk.confidence,
+                    timings,
+                    chunk.checkpoint_id,
+                    knn_distance=chunk.knn_distance,
+                    knn_bounds=chunk.knn_bounds,
                 )
             case p.ConfidenceRequest(request_id=rid, observation=obs):
                 t0 = time.perf_counter()
@@ -249,18 +274,21 @@ class PolicyWorker:
 
     async def _answer_openpi(self, payload: dict[Any, Any]) -> bytes:
         policy = self.policy
-        observation: dict[str, Any] = {}
-        for key, shape in policy.spec.observation_shapes.items():
-            value = payload.get(key)
-            if not isinstance(value, np.ndarray):
-                raise ObservationError(f"openpi frame: {key!r} must be an array of shape (T_o, *{shape})")
-            observation[key] = value[None] if value.ndim == len(shape) else value
+        observation = policy_observation(payload, policy.spec.observation_shapes)
         t0 = time.perf_counter()
         chunk = await asyncio.get_running_loop().run_in_executor(
             self._infer_pool, policy.infer_stacked, observation
         )
         timing = {"infer_ms": (time.perf_counter() - t0) * 1000.0, **chunk.timings_ms}
         return p.packb({"actions": chunk.actions, "confidence": chunk.confidence, "server_timing": timing})
+
+
+def _openpi_error_text(exc: Exception) -> str:
+    """The text frame that answers a failed openpi request (openpi's server sends its traceback)."""
+    reply = _error_reply(exc, -1)
+    if reply.code is p.ErrorCode.INTERNAL:  # unexpected: the traceback, as openpi's server sends
+        return "".join(traceback.format_exception(exc))
+    return f"blendagger worker: {reply.code.value}: {reply.message}"
 
 
 def _error_reply(exc: Exception, request_id: int) -> p.ErrorMessage:

@@ -13,7 +13,7 @@ import os
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Annotated
+from typing import Annotated, Any
 
 import tyro
 
@@ -49,10 +49,24 @@ def run_worker(command: WorkerCommand) -> int:
     from policy_worker.worker import PolicyWorker  # torch: only once the worker runs
 
     try:
-        worker = PolicyWorker(command.config)
+        worker = PolicyWorker(command.config, policy=_lerobot_policy(command.config))
     except ConfigError as exc:
         print(f"blendagger worker: {exc}", file=sys.stderr)
         return 2
     with contextlib.suppress(KeyboardInterrupt):
         asyncio.run(worker.serve_forever())
     return 0
+
+
+def _lerobot_policy(config: WorkerConfig) -> Any:
+    """A ``LeRobotPolicy`` for ``--policy-format lerobot`` (None: the worker loads its own)."""
+    if config.policy_format != "lerobot" or config.lerobot_dataset is None:
+        return None
+    from policy_worker.lerobot_runtime import LeRobotMissing
+
+    try:
+        from policy_worker.lerobot_policy import LeRobotPolicy
+
+        return LeRobotPolicy.load(config.checkpoint, config.lerobot_dataset, config.device)
+    except LeRobotMissing as exc:
+        raise ConfigError(str(exc)) from exc

@@ -8,6 +8,7 @@ import tempfile
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 from policy_worker.config import check_device_name
 from policy_worker.errors import ConfigError
@@ -48,6 +49,11 @@ class WorkerConfig:
     served_checkpoint_file: Path | None = None
     """File the worker rewrites (atomically) with the path it serves, at start and after every load:
     a supervisor restarts a crashed worker with the checkpoint it last served (hot loads included)."""
+    policy_format: Literal["blendagger", "lerobot"] = "blendagger"
+    """What --checkpoint holds: a blendagger train checkpoint, or a LeRobot policy folder
+    (save_pretrained; policy_worker/lerobot_policy.py; needs --lerobot-dataset)."""
+    lerobot_dataset: Path | None = None
+    """The LeRobot dataset a lerobot policy was trained on (its feature names map station keys)."""
 
     def __post_init__(self) -> None:
         check_device_name(self.device)
@@ -63,6 +69,8 @@ class WorkerConfig:
             raise ConfigError("max_connections and max_in_flight_per_connection must be >= 1")
         if any(not origin.strip() for origin in self.allowed_origins):
             raise ConfigError("allowed_origins must be non-empty strings like 'https://lab.example'")
+        if (self.policy_format == "lerobot") != (self.lerobot_dataset is not None):
+            raise ConfigError("--policy-format lerobot and --lerobot-dataset DIR go together")
 
     @property
     def load_roots(self) -> tuple[Path, ...]:

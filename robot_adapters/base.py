@@ -10,12 +10,15 @@ was actually sent after the safety clamp (LeRobot's ``send_action`` contract).
 from __future__ import annotations
 
 import abc
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from types import TracebackType
 from typing import Any, Self
 
 import numpy as np
 import numpy.typing as npt
+
+from server.core.episode_format import EpisodeHeader
+from server.core.episode_metadata import SIM_ENV
 
 Array = npt.NDArray[Any]
 ACTION_DIM = 7
@@ -72,8 +75,40 @@ class TaskProgress:
     highest_subtask: int  # 0 = none reached; n_subtasks = all
 
 
+@dataclass(frozen=True)
+class SimulatorModel:
+    """A simulated robot's scene, for datasets that replay simulator states (robomimic).
+
+    ``env_kwargs`` rebuild the environment with ``robosuite.make(env_name, **env_kwargs)`` (JSON
+    values only); ``model_xml`` is the loaded MJCF model; ``state_dim`` the length of
+    :meth:`RobotAdapter.simulator_state`.
+    """
+
+    env_name: str
+    env_version: str
+    env_kwargs: dict[str, Any]
+    model_xml: str
+    state_dim: int
+
+
+def with_simulator(header: EpisodeHeader, simulator: SimulatorModel) -> EpisodeHeader:
+    """``header`` of an episode whose ticks carry ``simulator``'s state (robomimic's ``states``),
+    with its MJCF (``model_file``) and environment (``env_args``)."""
+    env = {"env_name": simulator.env_name, "env_version": simulator.env_version}
+    return replace(
+        header,
+        sim_state_dim=simulator.state_dim,
+        sim_model_xml=simulator.model_xml,
+        metadata={**header.metadata, SIM_ENV: {**env, "env_kwargs": simulator.env_kwargs}},
+    )
+
+
 class RobotAdapter(abc.ABC):
-    """connect / reset / observe / command / hold / emergency_stop / close."""
+    """connect / reset / observe / command / hold / emergency_stop / close.
+
+    A simulator also provides :meth:`simulator_model` and :meth:`simulator_state` (a real robot
+    keeps the defaults, which return None).
+    """
 
     @property
     @abc.abstractmethod
@@ -105,6 +140,14 @@ class RobotAdapter(abc.ABC):
 
     @abc.abstractmethod
     def close(self) -> None: ...
+
+    def simulator_model(self) -> SimulatorModel | None:
+        """The simulated scene as it is now (after a reset); None for a real robot."""
+        return None
+
+    def simulator_state(self) -> Array | None:
+        """The simulator's flattened state now, (state_dim,) float64; None for a real robot."""
+        return None
 
     def __enter__(self) -> Self:
         self.connect()

@@ -17,9 +17,11 @@ from typing import Any
 
 import numpy as np
 
+from robot_adapters.base import with_simulator
 from robot_adapters.mujoco_sim import MujocoAdapter, MujocoConfig
 from server.core.arbitration import DofGroups
 from server.core.episode_format import EpisodeFooter, EpisodeHeader, EpisodeSource, TickRecord
+from server.core.episode_metadata import EXPERT, ROBOTS, SUCCESSFUL_ONLY
 from server.core.episode_writer import EpisodeWriter
 
 
@@ -47,6 +49,7 @@ def run_expert_episode(
     ticks: list[TickRecord] = []
     for tick in range(max_steps or adapter.horizon_steps):
         action = expert.act()
+        state = adapter.simulator_state()  # when ``obs`` was read: the command moves it
         sent = adapter.command(action)
         ticks.append(
             TickRecord(
@@ -68,6 +71,7 @@ def run_expert_episode(
                 intervening=np.zeros(n_groups, dtype=bool),
                 confidence=1.0,
                 holding=sent.refused,
+                sim_state=state,
             )
         )
         obs = adapter.observe()
@@ -90,8 +94,9 @@ def write_episode(path: Path, adapter: MujocoAdapter, attempt: Attempt, expert_n
         control_rate_hz=spec.scaling.control_rate_hz,
         seed=attempt.seed,
         created_unix_s=time.time(),
-        metadata={"expert": expert_name, "robots": adapter.config.robots, "successful_only": True},
+        metadata={EXPERT: expert_name, ROBOTS: adapter.config.robots, SUCCESSFUL_ONLY: True},
     )
+    header = with_simulator(header, adapter.simulator_model())  # the reset's model (no hard resets)
     writer = EpisodeWriter(path, header)
     for tick in attempt.ticks:
         writer.append(tick)

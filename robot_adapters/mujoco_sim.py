@@ -18,6 +18,7 @@ advances as it does on a real robot that holds.
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import threading
@@ -34,6 +35,7 @@ from robot_adapters.base import (
     NotConnected,
     RobotAdapter,
     SentCommand,
+    SimulatorModel,
     TaskProgress,
 )
 from robot_adapters.safety import GRIPPER_INDEX, SafetyLimits, clamp_command, hold_action
@@ -235,6 +237,32 @@ class MujocoAdapter(RobotAdapter):
     def lock(self) -> threading.RLock:
         return self._lock
 
+    def simulator_model(self) -> SimulatorModel:
+        """robosuite's environment name, version and JSON make-kwargs, and the loaded MJCF.
+
+        The kwargs leave out what a replaying tool sets itself (renderers, camera observations)
+        and the project's placement sampler (an object; robosuite's default one replaces it).
+        """
+        import robosuite
+
+        with self._lock:
+            env = self._require_env()
+            assert self.task is not None
+            kwargs = {
+                key: value
+                for key, value in _make_kwargs(self.config, self.task).items()
+                if key not in _REPLAYER_KWARGS and _is_json(value)
+            }
+            state_dim = int(env.sim.get_state().flatten().shape[0])
+            return SimulatorModel(
+                self.task.env_name, robosuite.__version__, kwargs, env.sim.model.get_xml(), state_dim
+            )
+
+    def simulator_state(self) -> Array:
+        """robosuite's ``sim.get_state().flatten()``: [time, qpos, qvel] (what robomimic stores)."""
+        with self._lock:
+            return np.asarray(self._require_env().sim.get_state().flatten(), dtype=np.float64)
+
     @property
     def horizon_steps(self) -> int:
         assert self.task is not None
@@ -285,11 +313,30 @@ class MujocoAdapter(RobotAdapter):
         return out
 
 
+_REPLAYER_KWARGS = frozenset(
+    {"has_renderer", "has_offscreen_renderer", "use_camera_obs", "placement_initializer"}
+)
+
+
+def _is_json(value: Any) -> bool:
+    try:
+        json.dumps(value, allow_nan=False)
+    except (TypeError, ValueError):
+        return False
+    return True
+
+
 def _make_env(config: MujocoConfig, task: TaskDef) -> Any:
     import robosuite
-    from robosuite.controllers import load_composite_controller_config
 
     import robot_adapters.cupboard_env  # noqa: F401 - registers CupboardStowing
+
+    return robosuite.make(task.env_name, **_make_kwargs(config, task))
+
+
+def _make_kwargs(config: MujocoConfig, task: TaskDef) -> dict[str, Any]:
+    """The keyword arguments of ``robosuite.make(task.env_name, ...)``."""
+    from robosuite.controllers import load_composite_controller_config
 
     kwargs: dict[str, Any] = {**task.env_kwargs, **config.env_kwargs}
     placement = kwargs.pop("placement", None)
@@ -317,7 +364,7 @@ def _make_env(config: MujocoConfig, task: TaskDef) -> Any:
     if placement is not None:
         make_kwargs["placement_initializer"] = _uniform_sampler(placement, config.seed)
     make_kwargs.update(kwargs)
-    return robosuite.make(task.env_name, **make_kwargs)
+    return make_kwargs
 
 
 def _uniform_sampler(placement: dict[str, Any], seed: int) -> Any:

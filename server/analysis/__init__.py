@@ -6,7 +6,9 @@ numpy + scipy only (matplotlib, optional, for the report's figures); never impor
 * ``state_distance``, ``frechet``: kNN state distance / highly-OOD share, trajectory distance;
 * ``responsiveness``: the 20% rule and the median onset-to-control latency;
 * ``bayes`` (JZS t tests, BIC), ``anova_bf`` (JZS RM-ANOVA as anovaBF), ``comparison``;
-* ``episode_metrics``, ``pipeline``, ``results``, ``report``: from episode files to report.md.
+* ``episode_metrics``, ``pipeline``, ``results``, ``report``: from episode files to report.md;
+* ``signed_rank_bf`` (van Doorn et al.'s rank-based BF), ``reliability`` (Cronbach's alpha),
+  ``study_pipeline``, ``study_comparison``, ``study_report``: a user study export to its report.
 """
 
 from server.analysis.anova_bf import Factor, effect_bf10, rm_anova_jzs_bf10
@@ -37,6 +39,7 @@ from server.analysis.interventions import (
     intervention_timing,
     segment_interventions,
 )
+from server.analysis.reliability import cronbach_alpha
 from server.analysis.report import render_report
 from server.analysis.responsiveness import (
     NeverReached,
@@ -45,6 +48,7 @@ from server.analysis.responsiveness import (
     response_latencies,
 )
 from server.analysis.results import ExperimentResults, success_table
+from server.analysis.signed_rank_bf import signed_rank_bf10
 from server.analysis.state_distance import StateDistanceConfig, StateIndex
 
 __all__ = [
@@ -67,6 +71,7 @@ __all__ = [
     "collection_time_s",
     "compare",
     "compute_episode_metrics",
+    "cronbach_alpha",
     "discrete_frechet",
     "effect_bf10",
     "interpret",
@@ -82,6 +87,7 @@ __all__ = [
     "rm_anova_bf10",
     "rm_anova_jzs_bf10",
     "segment_interventions",
+    "signed_rank_bf10",
     "success_table",
     "two_sample_bf10",
 ]

@@ -5,14 +5,17 @@ Works the same on simulated and on real recordings: it reads only the episode fo
 ``t_monotonic_s``) and the joint-angle observation (``robot0_joint_pos`` by default, the
 adapter's ``joint_position_key``).
 
-Header metadata conventions read here (all optional; the experiment runner and lab write them):
+Header metadata read here (all optional; the experiment runner, the lab and studies write them),
+under the keys of ``server.core.episode_metadata`` and read with its ``read_int``/``read_str``, so
+legacy lab episodes (``round_index``, ``operator``) are understood too:
 
-* ``method``: else the arbitration ``mode``; BlenDAgger with ``training_target == "human"`` is
-  ``human_action_targets`` (the experiment runner's name for that ablation);
-* ``round``: collection episodes: the fine-tuning round the data is for, 1-based, collected
+* ``METHOD``: else the arbitration ``mode``; BlenDAgger with ``TRAINING_TARGET == "human"`` is
+  ``human_action_targets`` (``episode_metadata.method_name``);
+* ``ROUND``: collection episodes: the fine-tuning round the data is for, 1-based, collected
   with the previous round's policy; evaluation episodes: the round of the evaluated
   checkpoint, 0 = base policy;
-* ``training_seed`` and ``participant``.
+* ``TRAINING_SEED``, ``PARTICIPANT`` (else the operator's label), ``LINEAGE``, ``STUDY_SET``
+  and ``TRIAL``.
 """
 
 from __future__ import annotations
@@ -38,6 +41,7 @@ from server.analysis.interventions import (
 )
 from server.analysis.responsiveness import DEFAULT_TOLERANCE, matching_ticks, response_latencies
 from server.analysis.state_distance import StateDistanceConfig, StateIndex
+from server.core import episode_metadata as meta
 from server.core.episode_format import Episode, EpisodeFooter, EpisodeHeader, EpisodeSource
 
 FloatArray = npt.NDArray[np.float64]
@@ -64,18 +68,28 @@ class MetricsConfig:
 
 def method_of(header: EpisodeHeader) -> str:
     """The method an episode belongs to: metadata ``method``, else the mode (+ target ablation)."""
-    explicit = header.metadata.get("method")
+    explicit = meta.read_str(header.metadata, meta.METHOD)
     if explicit:
-        return str(explicit)
-    if header.metadata.get("training_target") == "human":
-        suffix = "human_action_targets"
-        return suffix if header.mode == "blendagger" else f"{header.mode}+{suffix}"
-    return header.mode
+        return explicit
+    return meta.method_name(header.mode, meta.read_str(header.metadata, meta.TRAINING_TARGET))
 
 
 def round_of(header: EpisodeHeader) -> int | None:
-    value = header.metadata.get("round")
-    return None if value is None else int(value)
+    return meta.read_int(header.metadata, meta.ROUND)
+
+
+def provenance_fields(header: EpisodeHeader) -> dict[str, Any]:
+    """The ``EpisodeMetrics`` fields that come from the header's metadata."""
+    data = header.metadata
+    return {
+        "method": method_of(header),
+        "round": round_of(header),
+        "training_seed": meta.read_int(data, meta.TRAINING_SEED),
+        "participant": meta.read_str(data, meta.PARTICIPANT),
+        "lineage": meta.read_str(data, meta.LINEAGE),
+        "study_set": meta.read_int(data, meta.STUDY_SET),
+        "trial": meta.read_int(data, meta.TRIAL),
+    }
 
 
 def joint_states(episode: Episode, key: str = DEFAULT_JOINT_KEY) -> FloatArray:
@@ -158,6 +172,9 @@ class EpisodeMetrics:
     state_distance_mean: float = math.nan  # over all ticks
     ood_share: float = math.nan  # share of ticks above the training threshold
     trajectory_distance: list[float | None] = field(default_factory=list)  # per intervention
+    lineage: str | None = None
+    study_set: int | None = None  # a user study's trial set (index in the schedule)
+    trial: int | None = None  # the trial within that set
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready: nan (no value) becomes None, so the file is standard JSON."""
@@ -192,17 +209,12 @@ def summary_metrics(header: EpisodeHeader, footer: EpisodeFooter | None) -> Epis
     """The metrics an evaluation rollout needs (success, highest subtask), from header and footer
     alone (``episode_reader.read_header_footer``): no ticks are read."""
     n_ticks = 0 if footer is None else footer.n_ticks
-    training_seed = header.metadata.get("training_seed")
-    participant = header.metadata.get("participant")
     return EpisodeMetrics(
         episode_id=header.episode_id,
         source=header.source.value,
         task=header.task,
-        method=method_of(header),
-        round=round_of(header),
         seed=header.seed,
-        training_seed=None if training_seed is None else int(training_seed),
-        participant=None if participant is None else str(participant),
+        **provenance_fields(header),
         n_ticks=n_ticks,
         collection_time_s=n_ticks / header.control_rate_hz,
         success=None if footer is None else footer.success,
@@ -224,17 +236,12 @@ def compute_episode_metrics(
     cfg = config or MetricsConfig()
     header, columns = episode.header, episode.columns
     footer = episode.footer
-    training_seed = header.metadata.get("training_seed")
-    participant = header.metadata.get("participant")
     common: dict[str, Any] = {
         "episode_id": header.episode_id,
         "source": header.source.value,
         "task": header.task,
-        "method": method_of(header),
-        "round": round_of(header),
         "seed": header.seed,
-        "training_seed": None if training_seed is None else int(training_seed),
-        "participant": None if participant is None else str(participant),
+        **provenance_fields(header),
         "n_ticks": episode.n_ticks,
         "collection_time_s": collection_time_s(columns["t_monotonic_s"], header.control_rate_hz),
         "success": None if footer is None else footer.success,

@@ -5,7 +5,8 @@ the figures: success per round per method (bars stacked by the highest subtask r
 as mean +- SD), alpha over time for an example episode with the intervention spans shaded,
 action discontinuity and trajectory distance per method (mean and 95% CI over episodes); and
 the tables: the ablation table with responsiveness, alpha during interventions, the metric
-means and the Bayes factors with the paper's interpretation; with ``loss_logs``, the training
+means and the Bayes factors with the paper's interpretation (per task, and with several tasks
+pooled, task the random effect); with ``loss_logs``, the training
 loss curve of each checkpoint (``server.analysis.training_curves``). Without matplotlib the
 report is written without figures and says so.
 """
@@ -264,6 +265,23 @@ def _task_section(
     return lines
 
 
+def _pooled_section(results: ExperimentResults, reference: str | None) -> list[str]:
+    """With episodes of several tasks: the methods compared over all of them, task the random
+    effect (the paper's "Experts" column), beside the per-task tables."""
+    tasks = [t for t in results.tasks() if any(e.task == t for e in results.collections())]
+    if len(tasks) < 2:
+        return []
+    return [
+        "## All tasks pooled (task as the random effect)",
+        "",
+        f"Collection episodes of {', '.join(f'`{t}`' for t in tasks)}: `y ~ method + round + task`",
+        "against `y ~ round + task`, task random (the paper's analysis of the expert data).",
+        "",
+        *_bf_table(compare(results, "task", _reference(results, reference))),
+        "",
+    ]
+
+
 def _reference(results: ExperimentResults, reference: str | None) -> str | None:
     """The requested reference if this task has it, else the first method (BlenDAgger first)."""
     methods = {e.method for e in results.collections()}
@@ -302,6 +320,7 @@ def render_report(
         lines += ["![alpha over time](alpha_example.png)", ""]
     for task in results.tasks():
         lines += _task_section(results.for_task(task), task, out_dir, plt, block, reference)
+    lines += _pooled_section(results, reference)
     lines += loss_section(loss_logs, out_dir, plt)
     results.to_json(out_dir / "results.json")
     path = out_dir / "report.md"

@@ -43,6 +43,7 @@ from server.cli.worker_supervisor import (
     load_or_create_worker_api_key,
     spawn_worker,
 )
+from server.core.episode_metadata import EXPERT
 from server.core.worker_auth import WORKER_API_KEY_ENV
 
 log = logging.getLogger("blendagger")
@@ -193,7 +194,7 @@ def record_demos_with_station(task: str, n_demos: int, out_dir: Path, seed: int 
                 task=task,
                 seed=seed + attempt,
                 source=EpisodeSource.DEMO,
-                metadata={"expert": "scripted"},
+                metadata={EXPERT: "scripted"},
                 max_ticks=1200,
             )
             attempt += 1

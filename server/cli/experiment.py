@@ -13,7 +13,7 @@ import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import TYPE_CHECKING, Annotated, Literal
 
 import tyro
 
@@ -27,6 +27,9 @@ from server.experiment.config import (
     methods_from_names,
     profile,
 )
+
+if TYPE_CHECKING:
+    from server.experiment.executors import Executor
 
 _FLAT = tyro.conf.arg(name="")
 ProfileName = Literal["smoke", "cpu", "cpu-visual", "paper"]  # server.experiment.config.PROFILE_NAMES
@@ -71,6 +74,13 @@ class ExperimentCommand:
     (default: blendagger,hg_dagger, or the config file's list); given, it replaces the file's list"""
     db: str | None = None
     """database URL (None: sqlite in --out)"""
+    executor: Literal["local", "ray"] = "local"
+    """local (steps in turn, evaluation in a process pool) or ray (steps as Ray tasks: lineages and
+    seeds in parallel; needs the `ray` extra; a multi-node cluster needs --out on shared storage)"""
+    ray_address: str | None = None
+    """Ray cluster to join (e.g. auto, or ray://host:10001); None: start a local one"""
+    ray_num_cpus: int | None = None
+    """CPUs of the local Ray cluster (None: all of this machine's)"""
     experiment: Annotated[ExperimentConfig, _FLAT] = field(default_factory=lambda: profile("smoke"))
     """the experiment (its methods and profile are the flags above)"""
 
@@ -145,9 +155,22 @@ def _experiment(command: ExperimentCommand) -> int:
         command.experiment, out, database_url=database_url, progress=print, command=invoked
     )
     try:
-        report = runner.run()
+        report = runner.run(_executor(command))
     except (ExperimentError, ExperimentConfigError) as exc:
         print(f"experiment: {exc}", file=sys.stderr)
         return 2
     print(f"report: {report}")
     return 0
+
+
+def _executor(command: ExperimentCommand) -> Executor | None:
+    """The executor --executor names (None: the runner's default, local)."""
+    if command.executor == "local":
+        return None
+    try:
+        from server.experiment.ray_executor import RayExecutor, RayOptions
+    except ImportError as exc:
+        raise ExperimentConfigError(
+            f"--executor ray needs Ray ({exc}): pip install 'blendagger[ray]'"
+        ) from exc
+    return RayExecutor(RayOptions(address=command.ray_address, num_cpus=command.ray_num_cpus))

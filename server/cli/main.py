@@ -25,6 +25,10 @@ Handler = Callable[[Sequence[str]], int]
 # name -> (one-line summary, "module:function" handling ``argv`` after the name). Modules are
 # imported only when their subcommand runs, so ``blendagger --help`` imports none of them.
 SUBCOMMANDS: Final[dict[str, tuple[str, str]]] = {
+    "study-sim": (
+        "simulated participants take a user study on MuJoCo through the REST API and websocket, then export",
+        "server.cli.study_cmd:study_sim_main",
+    ),
     "up": (
         "start the policy worker, the server and the station (default: MuJoCo Lift)",
         "server.cli.commands:up_main",
@@ -56,6 +60,34 @@ SUBCOMMANDS: Final[dict[str, tuple[str, str]]] = {
     "analyze": (
         "the paper's analysis metrics and Bayes factors on recorded episodes, as a report",
         "server.cli.experiment:analyze_main",
+    ),
+    "analyze-study": (
+        "a user study export's analysis: participant-level Bayes factors, TLX, Likert (Cronbach's alpha)",
+        "server.cli.study_analysis_cmd:analyze_study_main",
+    ),
+    "operator-fit": (
+        "estimate an operator's delay, lag, deflection and noise from recorded human input",
+        "server.cli.operator_fit_cmd:operator_fit_main",
+    ),
+    "replay": (
+        "re-run the arbitration over recorded episodes under another mode or parameters (open-loop)",
+        "server.cli.replay_cmd:replay_main",
+    ),
+    "export-robomimic": (
+        "export recorded episodes as a robomimic HDF5 dataset (env metadata, states, train/valid masks)",
+        "server.cli.robomimic_cmd:export_robomimic_main",
+    ),
+    "import-robomimic": (
+        "import a robomimic HDF5 dataset as base demonstrations (.episode files) for `train`",
+        "server.cli.robomimic_cmd:import_robomimic_main",
+    ),
+    "export-lerobot": (
+        "export recorded episodes as a LeRobot dataset (LeRobot's writer; BlenDAgger fields as features)",
+        "server.cli.lerobot_cmd:export_lerobot_main",
+    ),
+    "import-lerobot": (
+        "import a LeRobot dataset as base demonstrations (.episode files) for `train`",
+        "server.cli.lerobot_cmd:import_lerobot_main",
     ),
     "version": ("print the version", ""),
 }

@@ -61,6 +61,8 @@ def build_policy(setup: StationSetup, adapter: Any, api_key: str | None) -> Poli
 
             if setup.worker.url is None:
                 raise StationSetupError("worker.url", "required when policy is 'worker'")
+            if setup.worker.protocol == "openpi":
+                return openpi_policy(setup, adapter, api_key)
             return RemotePolicy(setup.worker.url, api_key=api_key, timeout_s=setup.worker.timeout_s)
         case "scripted" if setup.adapter == "fake":
             from robot_adapters.reference_policies import FakeReachExpert
@@ -77,6 +79,32 @@ def build_policy(setup: StationSetup, adapter: Any, api_key: str | None) -> Poli
 
             return HoldStillPolicy(adapter.spec.observation_shapes, FINGER_OPEN_M)
     raise StationSetupError("policy", f"no {setup.policy!r} policy for adapter {setup.adapter!r}")
+
+
+def openpi_policy(setup: StationSetup, adapter: Any, api_key: str | None) -> Policy:
+    """``worker.protocol = "openpi"``: the openpi server at ``worker.url``; C from
+    ``worker.confidence_knn`` when set."""
+    from policy_worker.errors import CheckpointError
+    from policy_worker.openpi_policy import OpenPiPolicy
+
+    link, knn = setup.worker, None
+    assert link.url is not None
+    if link.confidence_knn is not None:
+        from policy_worker.observation_confidence import ObservationConfidence
+
+        try:
+            knn = ObservationConfidence.load(link.confidence_knn)
+        except CheckpointError as exc:
+            raise StationSetupError("worker.confidence_knn", str(exc)) from None
+    return OpenPiPolicy(
+        link.url,
+        setup.station.arbitration.groups.action_dim,
+        link.openpi,
+        api_key=api_key,
+        confidence=knn,
+        observation_shapes=dict(adapter.spec.observation_shapes),
+        timeout_s=link.timeout_s,
+    )
 
 
 def build_cameras(setup: StationSetup, adapter: RobotAdapter | None) -> CameraHub | None:

@@ -23,6 +23,7 @@ from urllib.parse import urlparse
 
 import tyro
 
+from policy_worker.openpi_compat import OpenPiLink
 from robot_adapters.fake import FakeConfig
 from robot_adapters.mujoco_sim import MujocoConfig
 from robot_adapters.xarm import XArmConfig
@@ -32,6 +33,7 @@ from server.station.settings import LoopConfig, ServerSettings, StationConfig
 
 AdapterName = Literal["mujoco", "fake", "xarm", "xarm_fake"]
 PolicySource = Literal["worker", "scripted"]
+WorkerProtocol = Literal["blendagger", "openpi"]
 # Adapters with a scripted policy: fake and mujoco a scripted expert; the xArm holds still
 # (robot_adapters.hold_still_policy: teleoperation before any policy is trained).
 SCRIPTED_ADAPTERS: Final = ("fake", "mujoco", "xarm", "xarm_fake")
@@ -61,6 +63,12 @@ class WorkerLink:
     """file whose first line is the worker's API key; wins over api_key_env (a key never goes inline)"""
     timeout_s: float = 2.0
     """longest wait for one reply of the worker [s]"""
+    protocol: WorkerProtocol = "blendagger"
+    """blendagger: this project's worker; openpi: a server speaking openpi's protocol (docs/interop.md)"""
+    confidence_knn: Path | None = None
+    """protocol openpi: observation-kNN directory of C (unset: the server's C, else C = 1 and a warning)"""
+    openpi: OpenPiLink = field(default_factory=OpenPiLink)
+    """protocol openpi: the observation-key mapping and replanning (a [worker.openpi] table)"""
 
     def __post_init__(self) -> None:
         if self.url is not None and urlparse(self.url).scheme not in ("ws", "wss"):
@@ -69,6 +77,8 @@ class WorkerLink:
             raise ValueError(f"api_key_env must name an environment variable, got {self.api_key_env!r}")
         if not self.timeout_s > 0:
             raise ValueError(f"timeout_s must be positive, got {self.timeout_s}")
+        if self.confidence_knn is not None and self.protocol != "openpi":
+            raise ValueError("confidence_knn is for protocol 'openpi' (a worker reports its own C)")
 
     def api_key(self) -> str | None:
         """The key from ``api_key_file`` or ``$api_key_env``; a named file must hold one."""

@@ -21,6 +21,13 @@ back to the last good record before the writer raises (``server.core.episode_rec
 unwritten ticks stay pending, so a later ``flush`` writes them after the last good record.
 Headers are checked before a file is created (``server.core.episode_validation``).
 
+Simulator episodes (an optional part of version 2): a header with ``sim_state_dim`` > 0 says that
+every tick block also holds ``sim_state`` (T, sim_state_dim), the simulator's flattened state at
+each tick's observation, and ``sim_model_xml`` holds the simulator's model (MJCF) as it was at the
+episode's reset, once per episode; robomimic's ``states`` and ``model_file``. Headers without them
+are written exactly as before (the fields are left out), so older readers read them; a reader
+that predates these fields refuses a header that has them ("bad episode header").
+
 This module defines the records and their wire fields; ``server.core.episode_writer`` appends
 episodes (``EpisodeWriter``, ``append_footer``) and ``server.core.episode_reader`` reads them
 (``read_episode``, ``read_header_footer``, ``iter_episodes``).
@@ -69,6 +76,8 @@ __all__ = [
 FORMAT_VERSION: Final = 2  # 2: camera frames as JPEG in the tick blocks
 READABLE_VERSIONS: Final = (1, 2)
 EPISODE_SUFFIX: Final = ".episode"
+MAX_SIM_STATE_DIM: Final = 1_000_000  # floats of one tick's simulator state
+MAX_SIM_MODEL_XML_CHARS: Final = 64 * 1024 * 1024  # a robosuite scene is ~40 KB, a kitchen a few MB
 
 Array = npt.NDArray[Any]
 
@@ -97,6 +106,10 @@ class EpisodeHeader:
     format_version: int = FORMAT_VERSION
     camera_keys: tuple[str, ...] = ()  # observation keys recorded as camera frames (JPEG)
     image_quality: int = JPEG_QUALITY  # JPEG quality of the camera frames, in [1, 100]
+    # Simulator episodes (optional, see the module docstring): > 0 when every tick carries its
+    # simulator state ``sim_state`` of this length; the simulator's model (MJCF XML) at the reset.
+    sim_state_dim: int = 0
+    sim_model_xml: str = ""
 
 
 @dataclass(frozen=True)
@@ -136,6 +149,13 @@ class TickRecord:
     # per camera key of the header: the frame's index on its camera and its age when used [s]
     image_frame_index: Mapping[str, int] = field(default_factory=dict)
     image_age_s: Mapping[str, float] = field(default_factory=dict)
+    # optional columns (NaN when unknown; episodes recorded before them read as NaN): the raw
+    # k-th-neighbour distance behind ``confidence`` and the (lo, hi) bounds that normalised it
+    knn_distance: float = float("nan")
+    knn_bounds: tuple[float, float] = (float("nan"), float("nan"))
+    # (header.sim_state_dim,) the simulator's flattened state when ``observation`` was read
+    # (robosuite's ``sim.get_state().flatten()``); None when the header declares no state
+    sim_state: Array | None = None
 
 
 @dataclass(frozen=True)
@@ -178,6 +198,17 @@ def validate_header(header: EpisodeHeader) -> None:
     if header.camera_keys and header.format_version < 2:
         raise EpisodeFormatError("camera_keys need format_version 2")
     validate_camera_keys(header.camera_keys, header.observation_shapes, header.image_quality)
+    validate_simulator_fields(header.sim_state_dim, header.sim_model_xml)
+
+
+def validate_simulator_fields(sim_state_dim: object, sim_model_xml: object) -> None:
+    """``sim_state_dim`` an integer in [0, MAX_SIM_STATE_DIM], ``sim_model_xml`` text of at most
+    ``MAX_SIM_MODEL_XML_CHARS`` (empty when there is no simulator)."""
+    if isinstance(sim_state_dim, bool) or not isinstance(sim_state_dim, int):
+        raise EpisodeFormatError(f"sim_state_dim must be an integer, got {type(sim_state_dim).__name__}")
+    if not 0 <= sim_state_dim <= MAX_SIM_STATE_DIM:
+        raise EpisodeFormatError(f"sim_state_dim must be in [0, {MAX_SIM_STATE_DIM}], got {sim_state_dim}")
+    validate_text(sim_model_xml, "sim_model_xml", MAX_SIM_MODEL_XML_CHARS)
 
 
 def validate_footer(footer: EpisodeFooter) -> None:
@@ -199,6 +230,9 @@ def header_to_wire(header: EpisodeHeader) -> dict[str, Any]:
     wire["group_names"] = list(header.group_names)
     wire["observation_shapes"] = {k: list(v) for k, v in header.observation_shapes.items()}
     wire["camera_keys"] = list(header.camera_keys)
+    for name in ("sim_state_dim", "sim_model_xml"):  # left out when unused: such files read as before
+        if not wire[name]:
+            del wire[name]
     return wire
 
 
@@ -214,6 +248,7 @@ def header_from_wire(wire: dict[str, Any]) -> EpisodeHeader:
         wire["camera_keys"] = tuple(wire.get("camera_keys", ()))
         header = EpisodeHeader(**wire)
         validate_camera_keys(header.camera_keys, header.observation_shapes, header.image_quality)
+        validate_simulator_fields(header.sim_state_dim, header.sim_model_xml)
         return header
     except (KeyError, TypeError, ValueError) as exc:
         raise EpisodeFormatError(f"bad episode header: {exc}") from exc

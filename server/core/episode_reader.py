@@ -67,6 +67,7 @@ def read_episode(path: Path, images: bool = True) -> Episode:
         len(header.group_names),
         header.camera_keys,
         decode_images=images,
+        sim_state_dim=header.sim_state_dim,
     )
     return Episode(
         header,

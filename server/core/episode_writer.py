@@ -76,7 +76,12 @@ class EpisodeWriter:
             raise EpisodeFormatError("episode already closed")
         header = self.header
         validate_tick(
-            tick, header.action_dim, header.observation_shapes, len(header.group_names), header.camera_keys
+            tick,
+            header.action_dim,
+            header.observation_shapes,
+            len(header.group_names),
+            header.camera_keys,
+            header.sim_state_dim,
         )
         self._pending.append(tick)
 
@@ -91,7 +96,9 @@ class EpisodeWriter:
     def flush(self, now_s: float | None = None) -> None:
         """Write the pending ticks as one block (fsynced); on failure they stay pending."""
         if self._pending:
-            block = stack_ticks(self._pending, self.header.camera_keys, self.header.image_quality)
+            header = self.header
+            sim_state = header.sim_state_dim > 0
+            block = stack_ticks(self._pending, header.camera_keys, header.image_quality, sim_state)
             self._file.append(encode_record({"kind": "ticks", **block}))
             self._n_ticks += len(self._pending)
             self._pending = []

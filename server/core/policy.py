@@ -39,6 +39,8 @@ class ActionChunk:
     confidence: float  # C = 1 - u_hat in [0, 1]
     timings_ms: dict[str, float] = field(default_factory=dict)
     checkpoint_id: str = ""
+    knn_distance: float | None = None  # raw k-th-neighbour distance behind ``confidence`` (None: unknown)
+    knn_bounds: tuple[float, float] | None = None  # (lo, hi) it was normalised with
 
 
 class Policy(abc.ABC):
@@ -65,3 +67,8 @@ class Policy(abc.ABC):
 
     def close(self) -> None:  # noqa: B027 - optional hook
         """Release connections or models."""
+
+    def warning(self) -> str:
+        """A standing caveat the station shows beside the policy ("" for none), e.g. a confidence
+        fixed at 1 (``policy_worker.openpi_policy``). Cheap, no I/O: asked for every snapshot."""
+        return ""

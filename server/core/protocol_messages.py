@@ -57,6 +57,10 @@ class ServerMetadata(Message):
     obs_history: int  # T_o
     observation_shapes: dict[str, tuple[int, ...]]  # per key, one observation (no history)
     protocol_version: int = PROTOCOL_VERSION
+    # A standing caveat about the served policy ("" for none), e.g. a LeRobot policy whose
+    # confidence is fixed at C = 1; RemotePolicy.warning() passes it to the station's snapshot.
+    # Optional, so workers and clients from before it still understand each other.
+    warning: str = ""
 
 
 @dataclass(frozen=True)
@@ -79,6 +83,10 @@ class InferReply(Message):
     uncertainty: float  # u_hat
     timings_ms: dict[str, float]
     checkpoint_id: str
+    # Optional (older workers leave them out): the raw k-th-neighbour distance d_k behind
+    # ``confidence`` and the bounds (lo, hi) it was normalised with, u_hat = clip((d_k - lo) / (hi - lo)).
+    knn_distance: float | None = None
+    knn_bounds: tuple[float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -167,6 +175,34 @@ class OperatorCommand(Message):
 
 
 @dataclass(frozen=True)
+class OperatorLinkReport(Message):
+    """The page's own view of its link and load, about once a second; optional (older pages and the
+    simulated operator never send it, and the station then judges input by receive time alone).
+
+    ``client_time_ms``: epoch milliseconds when sent (the clock of ``OperatorInput.client_time_ms``);
+    ``rtt_ms`` and ``rtt_min_ms``: the page's median and smallest recent ping round trip (0: not
+    measured yet; the smallest is the one least delayed by a busy page); ``frame_delay_ms`` and
+    ``event_loop_lag_ms``: the page's recent animation-frame delay and timer lag beyond their
+    periods; ``view_level``: how far the page has degraded its 3D view and cameras (0: not at all).
+    """
+
+    TYPE: ClassVar[str] = "link_report"
+    client_time_ms: float
+    rtt_ms: float
+    rtt_min_ms: float = 0.0
+    frame_delay_ms: float = 0.0
+    event_loop_lag_ms: float = 0.0
+    view_level: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("rtt_ms", "rtt_min_ms", "frame_delay_ms", "event_loop_lag_ms"):
+            if not getattr(self, name) >= 0.0:
+                raise InvalidField(f"link_report {name} must be >= 0, got {getattr(self, name)}")
+        if not 0 <= self.view_level <= 9:
+            raise InvalidField(f"link_report view_level must be in [0, 9], got {self.view_level}")
+
+
+@dataclass(frozen=True)
 class StateSnapshot(Message):
     """The station's state, published to every connected page at the control rate."""
 
@@ -200,6 +236,7 @@ class StateSnapshot(Message):
     recorder_error: str = ""  # why recording is failing or failed ("" while it works): a banner
     camera_error: str = ""  # why cameras are stale or failed ("" while all are fresh): a banner
     stale_cameras: tuple[str, ...] = ()  # names of the stale cameras (the robot holds in an episode)
+    policy_warning: str = ""  # a standing caveat about the policy (``Policy.warning``), e.g. C fixed at 1
 
 
 @dataclass(frozen=True)
@@ -226,6 +263,7 @@ MESSAGE_TYPES: Final[tuple[type[Message], ...]] = (
     OperatorCommand,
     StateSnapshot,
     ErrorMessage,
+    OperatorLinkReport,
 )
 MESSAGE_FROM_TYPE: Final[dict[str, type[Message]]] = {m.TYPE: m for m in MESSAGE_TYPES}
 

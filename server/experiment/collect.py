@@ -13,8 +13,10 @@ from pathlib import Path
 from typing import Any
 
 from server.core.episode_format import EpisodeSource
+from server.core.episode_metadata import OPERATOR_PRESET, OPERATOR_SEED
 from server.experiment.config import MethodSpec
 from server.experiment.evaluate import run_sim_episode
+from server.experiment.operator_choice import OperatorChoice
 from server.experiment.sim_station import SimClock, completed_episode, fresh_episode_id, make_station
 from server.station.operator_session import ClientInfo
 
@@ -30,6 +32,7 @@ def collect_episodes(
     out_dir: Path,
     max_ticks: int,
     operator_preset: str,
+    operator_model: str = "scripted",
     metadata: dict[str, Any],
     id_prefix: str,
 ) -> list[dict[str, Any]]:
@@ -37,7 +40,6 @@ def collect_episodes(
     import numpy as np
 
     from robot_adapters.expert_registry import make_expert
-    from robot_adapters.simulated_operator import SimulatedOperator, profile_from_name
 
     out_dir.mkdir(parents=True, exist_ok=True)
     clock = SimClock()
@@ -51,12 +53,13 @@ def collect_episodes(
             raise RuntimeError("the simulated operator could not take the control lease")
         expert = make_expert(station.adapter)
         rate_hz = station.config.loop.control_rate_hz
-        operator = SimulatedOperator(expert, profile_from_name(operator_preset), rate_hz, seed=seeds[0])
-        for seed in seeds:
+        operators = OperatorChoice(operator_model, operator_preset, expert, station.adapter, rate_hz)
+        for index, seed in enumerate(seeds):
             if completed_episode(out_dir, f"{id_prefix}-s{seed}") is not None:
                 continue
+            operator = operators.for_episode(index, seed)
 
-            def before_tick(last_tick: Any, seed: int = seed) -> None:
+            def before_tick(last_tick: Any, seed: int = seed, operator: Any = operator) -> None:
                 if last_tick is None:  # the adapter was just reset for this episode
                     expert.reset()
                     operator.reset(seed)
@@ -74,7 +77,12 @@ def collect_episodes(
                 task,
                 seed,
                 EpisodeSource.COLLECTION,
-                {**metadata, "operator_preset": operator_preset, "operator_seed": seed},
+                {
+                    **metadata,
+                    OPERATOR_PRESET: operator_preset,
+                    OPERATOR_SEED: seed,
+                    **operators.metadata(operator),
+                },
                 max_ticks,
                 before_tick,
             )

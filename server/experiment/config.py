@@ -9,6 +9,7 @@ them, so images are never recorded for nothing nor missing.
 from __future__ import annotations
 
 import json
+import re
 import tomllib
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
@@ -22,6 +23,7 @@ CPU_CAMERAS: Final = ("agentview", "robot0_eye_in_hand")  # one external, one wr
 # The paper's simulation: two external cameras and one wrist camera at 128x128 (RoboCasa's left
 # and right agent views there; robosuite's agentview and top-down birdview exist in every task).
 PAPER_CAMERAS: Final = ("agentview", "birdview", "robot0_eye_in_hand")
+OPERATOR_MODELS: Final = ("scripted", "population")  # server.experiment.collect builds them
 
 
 class ExperimentConfigError(ValueError):
@@ -76,7 +78,9 @@ class ExperimentConfig:
     training_seeds: tuple[int, ...] = (0,)
     """Seeds of the base training and fine-tuning runs (one lineage each)."""
     operator_preset: str = "expert"
-    """Simulated operator's profile."""
+    """Simulated operator's profile (population: the group, expert or novice)."""
+    operator_model: str = "scripted"
+    """scripted (the demos' expert as operator) or population (operator model v2: seeded people)."""
     policy_preset: str = "cpu-small"
     """Policy preset (policy_worker.config.PRESETS)."""
     base_train_steps: int = 2000
@@ -90,6 +94,9 @@ class ExperimentConfig:
     seed: int = 0
     """Base of the seed plan (demos, collection and evaluation starts)."""
     batch_size: int | None = None  # None: the preset's
+    train_device: str = "cpu"
+    """Torch device of base training and fine-tuning (cpu, cuda, cuda:N); the Ray executor gives
+    a cuda step one GPU."""
     cameras: tuple[str, ...] = ()
     """Rendered cameras recorded with every episode (needs a visual policy_preset); () = low-dim."""
     camera_size_px: int = 84
@@ -117,8 +124,12 @@ class ExperimentConfig:
             raise ExperimentConfigError(f"max_episode_ticks must be >= 1, got {self.max_episode_ticks}")
         if not self.training_seeds:
             raise ExperimentConfigError("training_seeds must name at least one seed")
+        if self.train_device != "cpu" and not re.fullmatch(r"cuda(:\d+)?", self.train_device):
+            raise ExperimentConfigError(f"train_device must be cpu, cuda or cuda:N: {self.train_device!r}")
         if self.dr_setting not in ("sim", "real"):
             raise ExperimentConfigError("dr_setting must be 'sim' or 'real'")
+        if self.operator_model not in OPERATOR_MODELS:
+            raise ExperimentConfigError(f"operator_model must be one of {list(OPERATOR_MODELS)}")
         self._check_cameras()
 
     def _check_cameras(self) -> None:
@@ -155,6 +166,10 @@ class ExperimentConfig:
         data["cameras"] = list(self.cameras)
         if not self.cameras:  # as written before cameras existed, so those experiments resume
             del data["cameras"], data["camera_size_px"]
+        if self.operator_model == "scripted":  # likewise for experiments from before operator_model
+            del data["operator_model"]
+        if self.train_device == "cpu":  # likewise for experiments from before train_device
+            del data["train_device"]
         return data
 
     @staticmethod

@@ -10,6 +10,7 @@ torch state is forked. A rollout whose closed episode already exists is not run 
 from __future__ import annotations
 
 import multiprocessing
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -41,6 +42,15 @@ def _result_from_file(path: Path, seed: int) -> RolloutResult:
         highest_subtask=int(footer.highest_subtask or 0),
         n_ticks=footer.n_ticks,
     )
+
+
+ShareResult = tuple[list[RolloutResult], int]
+ShareRunner = Callable[[list[EvaluationJob]], list[ShareResult]]
+
+
+def run_share(job: EvaluationJob) -> ShareResult:
+    """The rollouts of one share in this process (those already recorded are read back)."""
+    return _run_share(job)
 
 
 def _run_share(job: EvaluationJob) -> tuple[list[RolloutResult], int]:
@@ -135,14 +145,23 @@ def evaluate_checkpoint(
     out_dir: Path,
     id_prefix: str,
     metadata: dict[str, Any],
+    run_shares: ShareRunner | None = None,
 ) -> EvaluationSummary:
-    """One rollout per seed across ``n_workers`` processes; the summary of all of them."""
+    """One rollout per seed across ``n_workers`` processes; the summary of all of them.
+
+    ``run_shares`` runs the shares elsewhere (the Ray executor: one task each); it returns
+    ``run_share``'s result per job, in order.
+    """
     out_dir.mkdir(parents=True, exist_ok=True)
     jobs = [
         EvaluationJob(checkpoint, task, share, max_ticks, out_dir, id_prefix, metadata)
         for share in split_seeds(seeds, n_workers)
     ]
-    if len(jobs) == 1:
+    if run_shares is not None:
+        parts = run_shares(jobs)
+        results = [r for part, _ in parts for r in part]
+        n_subtasks = parts[0][1]
+    elif len(jobs) == 1:
         results, n_subtasks = _run_share(jobs[0])
     else:
         context = multiprocessing.get_context("spawn")

@@ -26,14 +26,18 @@ import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from functools import partial
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from policy_worker.progress import ProgressCallback, TrainingProgress
+from server.core.episode_metadata import CHECKPOINT, TRAINING_SEED, provenance
 from server.experiment.config import ExperimentConfig, ExperimentConfigError, MethodSpec, SeedPlan
 from server.experiment.paths import Paths
 from server.experiment.records import record_experiment
+
+if TYPE_CHECKING:
+    from server.experiment.evaluate import ShareRunner
+    from server.experiment.executors import Executor
 
 log = logging.getLogger(__name__)
 
@@ -78,8 +82,10 @@ class ExperimentRunner:
         database_url: str | None = None,
         progress: Progress | None = None,
         command: str = "",
+        run_shares: ShareRunner | None = None,
     ) -> None:
         self.config = config
+        self.run_shares = run_shares  # None: evaluation rollouts in a local process pool
         self.paths = Paths(out)
         self.seeds = SeedPlan(base=config.seed)
         self.database_url = database_url
@@ -93,23 +99,16 @@ class ExperimentRunner:
 
     # ------------------------------------------------------------------ pipeline
 
-    def run(self) -> Path:
-        """Every step not yet done; returns the report path."""
+    def run(self, executor: Executor | None = None) -> Path:
+        """Every step not yet done (by ``executor``: default the local one); the report path."""
+        from server.experiment.executors import LocalExecutor
+        from server.experiment.steps import graph
+
         root = self.paths.root
         root.mkdir(parents=True, exist_ok=True)
         self._check_config(root / "config.json")
         ledger = Ledger.open(root / "ledger.json")
-        cfg = self.config
-        self._step(ledger, "demos", self._record_demos)
-        self._step(ledger, "base/train", self._train_base)
-        self._step(ledger, "base/evaluate", self._evaluate_base)
-        for method in cfg.methods:
-            for r in range(1, cfg.rounds + 1):
-                self._step(ledger, f"{method.name}/round_{r}/collect", partial(self._collect, method, r))
-                for seed in cfg.training_seeds:
-                    key = f"{method.name}/round_{r}/seed_{seed}"
-                    self._step(ledger, f"{key}/fine_tune", partial(self._fine_tune, method, r, seed))
-                    self._step(ledger, f"{key}/evaluate", partial(self._evaluate, method, r, seed))
+        (executor or LocalExecutor()).run(self, graph(self.config), ledger)
         report = self._analyze(ledger)
         self._record_database(ledger)
         self.say(f"done: {report}")
@@ -170,7 +169,8 @@ class ExperimentRunner:
         return {"n_demos": len(paths)}
 
     def _train_kwargs(self) -> dict[str, Any]:
-        return {"batch_size": self.config.batch_size} if self.config.batch_size else {}
+        batch = {"batch_size": self.config.batch_size} if self.config.batch_size else {}
+        return {**batch, "device": self.config.train_device}
 
     def _train_base(self) -> dict[str, Any]:
         from policy_worker.training import base_config, train_policy
@@ -216,12 +216,15 @@ class ExperimentRunner:
             out,
             prefix,
             metadata,
+            self.run_shares,
         )
         self.say(f"{prefix}: success {summary.success_rate:.2f}, subtasks {summary.subtask_rates}")
         return summary.to_json()
 
     def _evaluate_base(self) -> dict[str, Any]:
-        metadata = {"method": "base", "round": 0, "training_seed": self.config.training_seeds[0]}
+        metadata = provenance(
+            round_index=0, method="base", more={TRAINING_SEED: self.config.training_seeds[0]}
+        )
         return self._evaluate_into(
             self.paths.base_checkpoint, self.paths.base_evaluation, "eval-base", metadata
         )
@@ -237,7 +240,12 @@ class ExperimentRunner:
         cfg = self.config
         seeds = self.seeds.collection_seeds(round_index, cfg.episodes_per_round)
         checkpoint = self._collect_checkpoint(method, round_index)
-        metadata = {"method": method.name, "round": round_index, "checkpoint": str(checkpoint)}
+        metadata = provenance(
+            round_index=round_index,
+            lineage=method.name,
+            method=method.name,
+            more={CHECKPOINT: str(checkpoint)},
+        )
         summaries = collect_episodes(
             task=cfg.task,
             checkpoint=checkpoint,
@@ -246,6 +254,7 @@ class ExperimentRunner:
             out_dir=self.paths.episodes(method, round_index),
             max_ticks=self.max_ticks,
             operator_preset=cfg.operator_preset,
+            operator_model=cfg.operator_model,
             metadata=metadata,
             id_prefix=f"{method.name}-r{round_index}",
         )
@@ -276,7 +285,9 @@ class ExperimentRunner:
         }
 
     def _evaluate(self, method: MethodSpec, round_index: int, seed: int) -> dict[str, Any]:
-        metadata = {"method": method.name, "round": round_index, "training_seed": seed}
+        metadata = provenance(
+            round_index=round_index, lineage=method.name, method=method.name, more={TRAINING_SEED: seed}
+        )
         return self._evaluate_into(
             self.paths.checkpoint(method, round_index, seed),
             self.paths.evaluation(method, round_index, seed),

@@ -37,7 +37,12 @@ from server.station.station import Station
 log = logging.getLogger(__name__)
 
 StationFactory = Callable[[TickObserver], Station]
-_OWN_ROUTERS = ("server.lab.api.station", "server.lab.api.operator_ws", "server.lab.api.cameras")
+_OWN_ROUTERS = (
+    "server.lab.api.station",
+    "server.lab.api.operator_ws",
+    "server.lab.api.cameras",
+    "server.lab.api.operator_links",
+)
 _NOT_ROUTERS = (
     "server.lab.api.deps",
     "server.lab.api.schemas",

@@ -36,6 +36,7 @@ from fastapi import HTTPException, Request, status
 from sqlalchemy import select
 
 from server.lab.db import Database, LabError, NotFound, OperatorSession, utc_now
+from server.lab.env_secrets import SecretFileError, env_or_file
 
 log = logging.getLogger(__name__)
 
@@ -93,7 +94,10 @@ def token_digest(token: str) -> str:
 
 def load_or_create_staff_token(var_dir: Path, environ: Mapping[str, str] = os.environ) -> str:
     """The staff token from the environment, else from ``var_dir``, else a new one saved there."""
-    token = environ.get(STAFF_TOKEN_ENV, "").strip()
+    try:
+        token = env_or_file(STAFF_TOKEN_ENV, environ)  # or the file $BLENDAGGER_STAFF_TOKEN_FILE
+    except SecretFileError as exc:
+        raise AuthError(str(exc)) from exc
     if token:
         if len(token) < MIN_TOKEN_CHARS:
             raise AuthError(f"{STAFF_TOKEN_ENV} must have at least {MIN_TOKEN_CHARS} characters")

@@ -34,7 +34,9 @@ from server.lab.db import (
     default_database_url,
     utc_now,
 )
+from server.lab.env_secrets import SecretFileError, env_or_file
 from server.lab.jobs import JobRunner
+from server.lab.study import models as _study_models  # noqa: F401 - registers the study tables
 from server.lab.worker_loader import WorkerCheckpointLoader
 
 log = logging.getLogger(__name__)
@@ -175,7 +177,11 @@ class LabContext:
                 raise LabError(f"{JOB_PRIORITY_ENV}={priority!r}; valid: idle, nice")
             config = replace(config, job_idle_priority=priority == "idle")
         config.var_dir.mkdir(parents=True, exist_ok=True)
-        url = config.db_url or os.environ.get(DB_URL_ENV) or default_database_url(config.var_dir)
+        try:  # $BLENDAGGER_DB_URL, or the file $BLENDAGGER_DB_URL_FILE (a container secret)
+            env_url = env_or_file(DB_URL_ENV)
+        except SecretFileError as exc:
+            raise LabError(str(exc)) from exc
+        url = config.db_url or env_url or default_database_url(config.var_dir)
         db = Database(url)
         db.create_all()
         staff_token = config.staff_token or load_or_create_staff_token(config.var_dir)

@@ -26,6 +26,7 @@ import numpy.typing as npt
 from robot_adapters.base import RobotAdapter
 from server.core.arbitration import DofGroups
 from server.core.episode_format import EPISODE_SUFFIX, EpisodeFooter, EpisodeHeader, EpisodeSource, TickRecord
+from server.core.episode_metadata import ADAPTER
 from server.core.episode_writer import EpisodeWriter
 from server.core.policy import Observation, Policy
 
@@ -177,7 +178,7 @@ def _writer(recording: RolloutRecording, adapter: RobotAdapter, seed: int, index
         control_rate_hz=spec.scaling.control_rate_hz,
         seed=seed,
         created_unix_s=time.time(),
-        metadata={"adapter": spec.name, **recording.metadata},
+        metadata={ADAPTER: spec.name, **recording.metadata},
     )
     return EpisodeWriter(recording.directory / f"{episode_id}{EPISODE_SUFFIX}", header)
 

@@ -27,6 +27,14 @@ from sqlalchemy.orm import Session
 
 from policy_worker.progress import TrainingProgress
 from server.core.episode_format import EPISODE_SUFFIX, EpisodeSource
+from server.core.episode_metadata import (
+    CHECKPOINT_ID,
+    CHECKPOINT_PATH,
+    ROUND_ID,
+    TRAINING_TARGET,
+    method_name,
+    provenance,
+)
 from server.lab.checkpoint_roots import confine_checkpoint_path
 from server.lab.context import LabContext
 from server.lab.db import (
@@ -177,7 +185,7 @@ def start_evaluation(
 ) -> int:
     """Queue an autonomous evaluation of ``checkpoint`` in simulation; return the job id."""
     config = lab.config
-    kwargs = {
+    kwargs: dict[str, Any] = {
         "checkpoint_path": str(confine_checkpoint_path(checkpoint.path, config.checkpoint_root_dirs)),
         "task": task,
         "n_rollouts": n_rollouts,
@@ -185,6 +193,7 @@ def start_evaluation(
         "max_ticks": max_ticks,
     }
     checkpoint_id = checkpoint.id
+    kwargs["metadata"] = _evaluation_metadata(session, checkpoint_id, round_id)
 
     def body(context: JobContext) -> dict[str, Any]:
         context.report(0.0, f"evaluating checkpoint {checkpoint_id}: {n_rollouts} rollouts from seed {seed}")
@@ -217,6 +226,24 @@ def start_evaluation(
         checkpoint_id=checkpoint_id,
         on_success=on_success,
         session=session,
+    )
+
+
+def _evaluation_metadata(session: Session, checkpoint_id: int, round_id: int | None) -> dict[str, Any]:
+    """The rollouts' episode metadata: the checkpoint, and with a round its lineage's method and,
+    when the checkpoint is the round's own, the round of the checkpoint in the analysis'
+    numbering: round index i collects with its checkpoint in (round i) and fine-tunes its
+    checkpoint out (round i + 1)."""
+    if round_id is None:
+        return {CHECKPOINT_ID: checkpoint_id}
+    round_ = fetch(session, Round, round_id, "round")
+    lineage = round_.lineage
+    checkpoint_round = {round_.checkpoint_in_id: round_.index, round_.checkpoint_out_id: round_.index + 1}
+    return provenance(
+        round_index=checkpoint_round.get(checkpoint_id),
+        lineage=lineage.id,
+        method=method_name(lineage.mode, lineage.training_target),
+        more={CHECKPOINT_ID: checkpoint_id, ROUND_ID: round_id, TRAINING_TARGET: lineage.training_target},
     )
 
 
@@ -356,9 +383,10 @@ def evaluate_in_simulation(
     max_ticks: int,
     record_dir: str,
     id_prefix: str,
+    metadata: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """N seeded rollouts of the checkpoint (in-process policy) on the MuJoCo adapter, each
-    recorded as an EVALUATION episode under ``record_dir``."""
+    recorded as an EVALUATION episode under ``record_dir`` with ``metadata`` in its header."""
     from policy_worker.local_policy import LocalDiffusionPolicy
     from robot_adapters.mujoco_sim import MujocoAdapter, MujocoConfig
     from server.lab.rollouts import RolloutConfig, RolloutRecording, run_rollouts
@@ -366,7 +394,7 @@ def evaluate_in_simulation(
     policy = LocalDiffusionPolicy.from_checkpoint(Path(checkpoint_path), seed=seed)
     config = RolloutConfig(n_rollouts=n_rollouts, seed=seed, max_ticks=max_ticks)
     recording = RolloutRecording(
-        Path(record_dir), task, id_prefix, metadata={"checkpoint_path": checkpoint_path}
+        Path(record_dir), task, id_prefix, metadata={**(metadata or {}), CHECKPOINT_PATH: checkpoint_path}
     )
     with MujocoAdapter(MujocoConfig(task=task.lower())) as adapter:
         summary = run_rollouts(policy, adapter, config, progress=report, recording=recording)

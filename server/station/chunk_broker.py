@@ -55,6 +55,8 @@ class PolicyStep:
     planned: FloatArray  # (k, A) the chunk's actions from this tick on
     latency_s: float  # the latest measured inference latency
     checkpoint_id: str
+    knn_distance: float = math.nan  # raw k-th-neighbour distance behind ``confidence`` (NaN: unknown)
+    knn_bounds: tuple[float, float] = (math.nan, math.nan)  # (lo, hi) that normalised it
 
     @property
     def available(self) -> bool:
@@ -67,6 +69,8 @@ class _Chunk:
     actions: FloatArray  # (horizon, A)
     confidence: float
     checkpoint_id: str
+    knn_distance: float = math.nan
+    knn_bounds: tuple[float, float] = (math.nan, math.nan)
 
     def action_at(self, tick: int) -> FloatArray | None:
         index = tick - self.base_tick
@@ -142,6 +146,13 @@ class ChunkBroker(Policy):
     def confidence(self, observation: Observation) -> float:
         with self._call_lock:
             return self.policy.confidence(observation)
+
+    def warning(self) -> str:
+        """The policy's standing caveat (``Policy.warning``); never raises into the loop."""
+        try:
+            return self.policy.warning()
+        except Exception as exc:  # a policy's bug must not stop the snapshots
+            return f"policy warning() failed: {type(exc).__name__}: {exc}"
 
     def reset(self) -> None:
         """Start a new episode: forget history and chunks; the policy is reset before the next chunk."""
@@ -258,7 +269,16 @@ class ChunkBroker(Policy):
             return PolicyStep(None, 0.0, reason, planned, self._latency_s, "")
         assert chunk is not None
         planned = chunk.actions[tick - chunk.base_tick :]
-        return PolicyStep(action, chunk.confidence, "", planned, self._latency_s, chunk.checkpoint_id)
+        return PolicyStep(
+            action,
+            chunk.confidence,
+            "",
+            planned,
+            self._latency_s,
+            chunk.checkpoint_id,
+            chunk.knn_distance,
+            chunk.knn_bounds,
+        )
 
     # ---------------------------------------------------------------- internals
 
@@ -321,7 +341,15 @@ class ChunkBroker(Policy):
         self._latency_s = lam * self._latency_s + (1.0 - lam) * reply.latency_s
         self._last_error = ""
         self._backoff_s = self.config.retry_backoff_s
-        new = _Chunk(reply.request_tick, actions, confidence, reply.chunk.checkpoint_id)
+        distance, bounds = reply.chunk.knn_distance, reply.chunk.knn_bounds
+        new = _Chunk(
+            reply.request_tick,
+            actions,
+            confidence,
+            reply.chunk.checkpoint_id,
+            math.nan if distance is None else float(distance),
+            (math.nan, math.nan) if bounds is None else (float(bounds[0]), float(bounds[1])),
+        )
         if self._chunk is None:
             self._chunk = new
         else:

@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from robot_adapters.base import AdapterError, RobotAdapter
+from robot_adapters.base import AdapterError, RobotAdapter, with_simulator
 from server.core.arbitration import ArbitrationState, TrainingTarget, arbitrate, mode_from_name
 from server.core.episode_format import EpisodeFooter, EpisodeHeader, TickRecord
 from server.core.protocol import StateSnapshot
@@ -139,6 +139,8 @@ class ControlLoop:
         primed = self.broker.prime(self.global_tick, observation)
         checkpoint_id = self.broker.checkpoint_id if primed else ""  # the chunk the episode starts with
         header = replace(header, metadata={**header.metadata, "checkpoint_id": checkpoint_id})
+        if (simulator := self.adapter.simulator_model()) is not None:  # robomimic's states, model_file
+            header = with_simulator(header, simulator)
         path = self.recorder.open(header)
         self.episode = EpisodeRun(header, path)
         if not primed:
@@ -291,6 +293,7 @@ class ControlLoop:
         self._primed_observation = False
         # the reset observation the first chunk answered, or this tick's; with the cameras' frames
         observation = self.cameras.observe(self._observation if primed else self.adapter.observe(), primed)
+        sim_state = self.adapter.simulator_state() if run.header.sim_state_dim else None  # before it moves
         if self.cameras.stale:
             step = self._camera_hold(run)
         else:
@@ -343,6 +346,7 @@ class ControlLoop:
             overrun,
             lateness_s,
             self.cameras.record_fields(),
+            sim_state,
         )
         self.recorder.append(record)
         run.n_ticks += 1
@@ -351,6 +355,11 @@ class ControlLoop:
             hold_reason = (
                 f"deadman: no operator input for {view.age_s * 1000:.0f} ms; control returned to the policy"
             )
+            if view.late_by_client_clock:
+                hold_reason = (
+                    f"deadman: operator input {view.age_s * 1000:.0f} ms old by the page's clock (slow "
+                    "computer or link); control returned to the policy"
+                )
         self._publish_snapshot(now_s, record, step.planned, hold_reason, view.deadman_tripped, step.latency_s)
         limit = self.config.max_episode_ticks
         if limit is not None and run.n_ticks >= limit:
@@ -411,6 +420,7 @@ class ControlLoop:
                     recorder_error=self.recorder.health().banner,
                     camera_error=camera_error,
                     stale_cameras=stale_cameras,
+                    policy_warning=self.broker.warning(),
                 ),
                 record,
                 hold_reason,

@@ -46,6 +46,7 @@ class SnapshotContext:
     recorder_error: str = ""  # the recorder's banner: why recording fails or failed
     camera_error: str = ""  # why cameras are stale or failed (a banner; the robot holds in an episode)
     stale_cameras: tuple[str, ...] = ()
+    policy_warning: str = ""  # ``Policy.warning()``: e.g. a confidence fixed at 1
 
 
 def planned_path(
@@ -107,6 +108,7 @@ def build_snapshot(
         recorder_error=context.recorder_error[:500],
         camera_error=context.camera_error[:500],
         stale_cameras=context.stale_cameras,
+        policy_warning=context.policy_warning[:500],
     )
 
 

@@ -14,6 +14,12 @@ Session end: a client whose operator session was revoked (:meth:`OperatorSession
 ``ClientInfo.expires_unix_s`` has passed loses the lease and its input at once, and can neither
 claim nor steer again: the loop sees no input from the very tick of expiry, the same "no input"
 as a deadman trip or a disconnect, whatever the websocket handler is doing.
+
+Late pages: an input is also judged by the page's own timestamp (``OperatorInput.client_time_ms``
+on the station's clock, offset from :mod:`server.station.link_quality`): one that was already
+older than ``deadman_s`` when it arrived, or whose page-clock age passes it, is no input either
+(``InputView.late_by_client_clock``; ``InputOutcome.LATE`` counts it on arrival). A page that sends
+no ``OperatorLinkReport`` has no offset and is judged by receive time only.
 """
 
 from __future__ import annotations
@@ -25,7 +31,8 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from server.core.protocol import OperatorInput
+from server.core.protocol import OperatorInput, OperatorLinkReport
+from server.station.link_quality import LinkQuality, LinkState
 from server.station.settings import OperatorConfig
 
 
@@ -40,6 +47,7 @@ class TimedInput:
     client_id: str
     value: OperatorInput
     received_s: float
+    late_s: float = 0.0  # how old it already was on arrival, by the page's clock (0: unknown)
 
 
 class InputOutcome(enum.Enum):
@@ -48,6 +56,7 @@ class InputOutcome(enum.Enum):
     RATE_LIMITED = "rate_limited"
     STALE_SEQ = "stale_seq"  # an older seq than the last accepted: ignored
     SESSION_ENDED = "session_ended"  # the client's operator session was revoked or has expired
+    LATE = "late"  # older than the deadman by the page's clock on arrival: taken as no input
 
 
 class TokenBucket:
@@ -90,8 +99,9 @@ class InputView:
 
     value: OperatorInput | None  # None: no controller, no input yet, or deadman tripped
     deadman_tripped: bool
-    age_s: float  # age of the newest input (inf when there is none)
+    age_s: float  # age of the newest input (inf when there is none); by the page's clock if older
     controller: str  # label of the lease holder ("" for nobody)
+    late_by_client_clock: bool = False  # tripped by the page's timestamp, not by receive time
 
 
 class OperatorSessions:
@@ -107,6 +117,7 @@ class OperatorSessions:
         self._buckets: dict[str, TokenBucket] = {}
         self._controller: str | None = None
         self._latest: TimedInput | None = None
+        self._links: dict[str, LinkState] = {}
 
     # ---------------------------------------------------------------- clients and lease
 
@@ -118,12 +129,14 @@ class OperatorSessions:
             self._buckets[info.client_id] = TokenBucket(
                 self.config.max_input_rate_hz, self.config.input_burst
             )
+            self._links[info.client_id] = LinkState()
 
     def disconnect(self, client_id: str) -> None:
         """Forget a client; a controller's lease ends and its input is dropped at once."""
         with self._lock:
             self._clients.pop(client_id, None)
             self._buckets.pop(client_id, None)
+            self._links.pop(client_id, None)
             self._ended.discard(client_id)
             if self._controller == client_id:
                 self._controller = None
@@ -211,8 +224,34 @@ class OperatorSessions:
             latest = self._latest
             if latest is not None and latest.client_id == client_id and value.seq < latest.value.seq:
                 return InputOutcome.STALE_SEQ
-            self._latest = TimedInput(client_id, value, now_s)
+            link = self._links[client_id]
+            late_ms = link.input_age_ms(value.client_time_ms, self._wall_clock() * 1000.0)
+            late_s = max(0.0, late_ms / 1000.0) if late_ms is not None else 0.0
+            # Latest wins even when late: the page's newest word is that it lags, so the loop
+            # must not go on using an older input as if it were current.
+            self._latest = TimedInput(client_id, value, now_s, late_s)
+            if late_s > self.config.deadman_s:
+                link.stale_inputs += 1
+                return InputOutcome.LATE
             return InputOutcome.ACCEPTED
+
+    def report_link(self, client_id: str, report: OperatorLinkReport) -> None:
+        """A page's link report: its round trip (for the clock offset), frame delay and view level."""
+        with self._lock:
+            link = self._links.get(client_id)
+            if link is None:
+                raise OperatorSessionError(f"unknown client {client_id!r}")
+            link.report(report, self._wall_clock() * 1000.0)
+
+    def link_qualities(self) -> list[LinkQuality]:
+        """Every connected page's link quality, controller first."""
+        with self._lock:
+            rows = [
+                self._links[cid].quality(cid, info.label, info.role, cid == self._controller)
+                for cid, info in self._clients.items()
+                if cid in self._links
+            ]
+        return sorted(rows, key=lambda q: (not q.controller, q.label))
 
     def latest_input(self, now_s: float) -> InputView:
         """The controller's newest input, or ``None`` if there is none or it is stale.
@@ -229,4 +268,6 @@ class OperatorSessions:
         age_s = now_s - latest.received_s
         if is_stale(latest.received_s, now_s, self.config.deadman_s):
             return InputView(None, True, age_s, label)
+        if latest.late_s > 0.0 and is_stale(latest.received_s - latest.late_s, now_s, self.config.deadman_s):
+            return InputView(None, True, age_s + latest.late_s, label, late_by_client_clock=True)
         return InputView(latest.value, False, age_s, label)

@@ -30,6 +30,7 @@ from typing import Any
 
 from robot_adapters.base import AdapterError, RobotAdapter
 from server.core.arbitration import TrainingTarget, mode_from_name
+from server.core.arbitration_record import arbitration_metadata
 from server.core.episode_format import (
     EpisodeFormatError,
     EpisodeHeader,
@@ -37,6 +38,7 @@ from server.core.episode_format import (
     TickRecord,
     validate_header,
 )
+from server.core.episode_metadata import ARBITRATION
 from server.core.episode_validation import MAX_REASON_CHARS, validate_reason
 from server.core.policy import Policy
 from server.core.protocol import OperatorInput, StateSnapshot
@@ -202,6 +204,7 @@ class Station:
                 "adapter": spec.name,
                 "policy": self.broker.spec.name,
                 "training_target": self.config.arbitration.training_target.value,
+                ARBITRATION: arbitration_metadata(self.config.arbitration),
                 **camera_metadata,
             },  # the loop adds "checkpoint_id": the one of the episode's first chunk
             camera_keys=tuple(camera_shapes),

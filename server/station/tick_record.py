@@ -46,8 +46,10 @@ def tick_record(
     overrun: bool,
     lateness_s: float,
     frames: tuple[dict[str, int], dict[str, float]],
+    sim_state: FloatArray | None = None,
 ) -> TickRecord:
-    """The record of episode tick ``tick``; ``result`` None for a held tick, ``alpha`` (G,) the state's."""
+    """The record of episode tick ``tick``; ``result`` None for a held tick, ``alpha`` (G,) the state's;
+    ``sim_state`` the simulator's state when ``observation`` was read (simulators only)."""
     frame_index, frame_ages = frames
     n_groups = alpha.shape[0]
     blended, target = (executed, executed) if result is None else (result.blended, result.training_target)
@@ -75,4 +77,7 @@ def tick_record(
         lateness_s=max(0.0, lateness_s),
         image_frame_index=frame_index,
         image_age_s=frame_ages,
+        knn_distance=step.knn_distance,
+        knn_bounds=step.knn_bounds,
+        sim_state=sim_state,
     )

@@ -40,7 +40,8 @@ class CameraServer:
         return self.app.state.station
 
     def operator_url(self, **params: str) -> str:
-        query = {"token": self.operator_token, "scene": "off", **params}
+        # degrade=off: the camera tests measure the camera path, not the slow-computer ladder
+        query = {"token": self.operator_token, "scene": "off", "degrade": "off", **params}
         return f"{self.base_url}/?{urlencode(query)}"
 
     def new_operator_token(self) -> str:

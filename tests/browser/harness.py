@@ -112,8 +112,14 @@ class LiveServer:
         return self.app.state.scene_view
 
     def operator_url(self, token: str | None = None, **params: str) -> str:
-        """The operator link; the 3D view is off unless ``scene`` is given (software WebGL is slow)."""
-        query = {"token": self.operator_token if token is None else token, "scene": "off", **params}
+        """The operator link; the 3D view is off unless ``scene`` is given (software WebGL is slow),
+        and kept at full quality however slow the page (``degrade=off``) unless ``degrade=""``."""
+        query = {
+            "token": self.operator_token if token is None else token,
+            "scene": "off",
+            "degrade": "off",
+            **params,
+        }
         from urllib.parse import urlencode
 
         return f"{self.base_url}/?{urlencode({k: v for k, v in query.items() if v})}"

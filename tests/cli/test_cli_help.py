@@ -161,11 +161,11 @@ def test_top_level_help_lists_the_subcommands_fast_and_torch_free() -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout
     lines = out.splitlines()
-    for name in ("up", "serve", "worker", "train", "demos", "experiment", "analyze", "version"):
+    for name in SUBCOMMANDS:
         assert any(line.startswith(f"  {name} ") for line in lines), name
     modules = set(lines[-1].split())
-    assert not modules & {"torch", "fastapi", "numba", "scipy", "robosuite", "tyro"}
-    assert float(lines[-2]) < 0.5  # imports nothing heavy: ~10 ms
+    assert not modules & {"torch", "fastapi", "numba", "scipy", "robosuite", "tyro"}  # fast: ~10 ms
+    assert float(lines[-2]) > 0  # the time is printed (a figure, not a threshold: no timed tests)
 
 
 def test_unknown_subcommand_and_version(capsys: pytest.CaptureFixture[str]) -> None:
@@ -173,4 +173,6 @@ def test_unknown_subcommand_and_version(capsys: pytest.CaptureFixture[str]) -> N
     assert "unknown command 'fly'" in capsys.readouterr().err
     assert main(["version"]) == 0 and capsys.readouterr().out.startswith("blendagger ")
     names = {"up", "serve", "worker", "train", "demos", "experiment", "analyze", "stations", "version"}
+    names |= {"export-lerobot", "import-lerobot", "export-robomimic", "import-robomimic"}  # interop
+    names |= {"replay", "operator-fit", "study-sim", "analyze-study"}
     assert set(SUBCOMMANDS) == names

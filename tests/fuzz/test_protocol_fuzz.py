@@ -171,8 +171,16 @@ def _construct(cls: type[p.Message], kwargs: dict[str, Any]) -> p.Message | None
         return None
 
 
-# Fields whose message checks more than their type (``OperatorInput.twist`` has 6 values).
-FIELD_STRATEGIES = {"twist": st.lists(st.floats(-1.0, 1.0), min_size=6, max_size=6).map(tuple)}
+# Fields whose message checks more than their type (``OperatorInput.twist`` has 6 values;
+# ``OperatorLinkReport``'s times are >= 0 and its view level in [0, 9]).
+_LINK_TIMES = dict.fromkeys(
+    ("rtt_ms", "rtt_min_ms", "frame_delay_ms", "event_loop_lag_ms"), st.floats(0.0, 1e4)
+)
+FIELD_STRATEGIES = {
+    "twist": st.lists(st.floats(-1.0, 1.0), min_size=6, max_size=6).map(tuple),
+    **_LINK_TIMES,
+    "view_level": st.integers(0, 9),
+}
 
 
 def messages(cls: type[p.Message]) -> st.SearchStrategy[p.Message]:

@@ -69,6 +69,15 @@ test("hold banner: e-stop, deadman, worker lost, idle, none", async () => {
   assert.equal(holdBanner({ ...stale, recorder_error: "ENOSPC" }).kind, "recorder");
 });
 
+test("a policy caveat is shown as its own notice", async () => {
+  const { policyWarning } = await import("../../web_client/static/js/display.js");
+  assert.equal(policyWarning({}), null);
+  assert.equal(policyWarning({ policy_warning: "" }), null);
+  assert.equal(policyWarning({ policy_warning: "   " }), null);
+  assert.equal(policyWarning({ policy_warning: 3 }), null);
+  assert.equal(policyWarning({ policy_warning: " confidence fixed at C = 1 " }), "confidence fixed at C = 1");
+});
+
 test("chart axis steps are round numbers", async () => {
   const { niceStep } = await import("../../web_client/static/js/display.js");
   assert.equal(niceStep(30), 10);

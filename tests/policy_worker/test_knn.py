@@ -8,8 +8,10 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+import pytest
 
 from policy_worker.config import KnnConfig
+from policy_worker.errors import CheckpointError
 from policy_worker.knn import KnnUncertainty
 
 
@@ -56,6 +58,22 @@ def test_hnsw_above_threshold_with_measured_recall(tmp_path: Path) -> None:
     assert np.all(approx_d >= exact_d - 1e-4)  # an approximate k-th neighbour is never nearer
     assert np.mean(np.isclose(approx_d, exact_d, rtol=0.05)) > 0.95  # (HNSW builds in threads)
     knn.save(tmp_path / "knn")
-    assert (tmp_path / "knn" / "hnsw.bin").is_file()
+    assert (tmp_path / "knn" / "hnsw.faiss").is_file()
     loaded = KnnUncertainty.load(tmp_path / "knn")
     np.testing.assert_allclose(loaded.kth_distance(queries), knn.kth_distance(queries), rtol=1e-6)
+    # A checkpoint from before faiss's HNSW (an hnswlib hnsw.bin) loads and searches exactly.
+    (tmp_path / "knn" / "hnsw.faiss").rename(tmp_path / "knn" / "hnsw.bin")
+    legacy = KnnUncertainty.load(tmp_path / "knn")
+    np.testing.assert_allclose(legacy.kth_distance(queries), exact_d, rtol=1e-5)
+
+
+def test_an_hnsw_index_that_does_not_match_its_embeddings_is_refused(tmp_path: Path) -> None:
+    data, ids = _clusters(20, 60, 8, seed=2)
+    knn = KnnUncertainty.build(data, ids, KnnConfig(exact_max_size=500, calibration_samples=100))
+    knn.save(tmp_path / "knn")
+    np.save(tmp_path / "knn" / "embeddings.npy", data[:-5])
+    with pytest.raises(CheckpointError, match="does not match"):
+        KnnUncertainty.load(tmp_path / "knn")
+    (tmp_path / "knn" / "hnsw.faiss").write_bytes(b"not an index")
+    with pytest.raises(CheckpointError, match="bad kNN index"):
+        KnnUncertainty.load(tmp_path / "knn")

@@ -158,7 +158,8 @@ def test_lease_intervention_and_deadman(env: Env) -> None:
     assert present.any() and not present[-5:].any()
     assert cols["alpha"][:, 0].min() < 0.2
     header = read_episode(path).header
-    assert header.metadata["operator"] == "alice" and "operator_session" in header.metadata
+    assert header.metadata["operator"] == "alice" and "operator_session_id" in header.metadata
+    assert header.metadata["participant"] == "alice"
 
 
 def test_disconnect_while_intervening_ends_intervention(env: Env) -> None:

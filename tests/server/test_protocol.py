@@ -41,6 +41,9 @@ EXAMPLES: list[p.Message] = [
     p.Ack(request_id=4, detail="loaded"),
     p.OperatorInput(seq=7, twist=(0.1, -0.2, 0.3, 0.0, 0.0, -1.0), gripper=1.0, gripper_active=True),
     p.OperatorCommand(action=p.OperatorAction.CLAIM, client_time_ms=12.0),
+    p.OperatorLinkReport(
+        client_time_ms=1.5e12, rtt_ms=3.0, frame_delay_ms=40.0, event_loop_lag_ms=5.0, view_level=2
+    ),
     p.StateSnapshot(
         tick=10,
         time_s=0.33,

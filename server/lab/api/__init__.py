@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter, FastAPI
 
-from server.lab.api import episodes, experiments, jobs, rounds, sessions
+from server.lab.api import episodes, experiments, jobs, participant, rounds, sessions, studies
 from server.lab.api.errors import install_error_handlers
 
 LAB_ROUTERS: tuple[APIRouter, ...] = (
@@ -19,6 +19,9 @@ LAB_ROUTERS: tuple[APIRouter, ...] = (
     episodes.router,
     jobs.router,
     sessions.router,
+    studies.router,  # user studies (staff)
+    participant.router,  # a participant's link token only
+    participant.page_router,  # /study/{token}: the participant page
 )
 
 

@@ -14,6 +14,15 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from server.core.episode_format import EpisodeSource
+from server.core.episode_metadata import (
+    EXPERIMENT,
+    EXPERIMENT_ID,
+    OPERATOR,
+    OPERATOR_SESSION_ID,
+    ROUND_ID,
+    TRAINING_TARGET,
+    provenance,
+)
 from server.lab.api.deps import (
     LabRoute,
     StationControl,
@@ -64,10 +73,12 @@ def start_episode(
     running = _running(session)
     if running is not None:
         raise Conflict(f"episode {running.id} is running; stop or discard it first")
+    operator_label: str | None = None
     if body.operator_session_id is not None:
         operator = fetch(session, OperatorSession, body.operator_session_id, "operator session")
         if operator.revoked_at is not None or operator.expires_at <= utc_now():
             raise Conflict(f"operator session {operator.id} is expired or revoked")
+        operator_label = operator.label or None
     lineage = round_.lineage
     experiment = lineage.experiment
     episode_id = f"r{round_.id}-{uuid.uuid4().hex[:12]}"
@@ -81,15 +92,22 @@ def start_episode(
     )
     session.add(row)
     session.commit()  # the intent is recorded before the robot moves; no lock held during the call
+    # The operator link's label is the participant unless the caller's metadata names one; the
+    # database's round and lineage override whatever the caller wrote (server.core.episode_metadata).
     metadata = {
+        **provenance(participant=operator_label, more={OPERATOR: operator_label}),
         **body.metadata,
-        "experiment_id": experiment.id,
-        "experiment": experiment.name,
-        "lineage_id": lineage.id,
-        "lineage_training_target": lineage.training_target,
-        "round_id": round_.id,
-        "round_index": round_.index,
-        "operator_session_id": body.operator_session_id or "",
+        **provenance(
+            round_index=round_.index + 1,  # the lab's 0-based index -> the analysis' round
+            lineage=lineage.id,
+            more={
+                EXPERIMENT_ID: experiment.id,
+                EXPERIMENT: experiment.name,
+                TRAINING_TARGET: lineage.training_target,
+                ROUND_ID: round_.id,
+                OPERATOR_SESSION_ID: body.operator_session_id,
+            },
+        ),
     }
     try:
         station.set_mode(lineage.mode)

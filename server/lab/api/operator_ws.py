@@ -40,6 +40,7 @@ from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from starlette.concurrency import run_in_threadpool
 
 from server.core.episode_format import EpisodeSource
+from server.core.episode_metadata import OPERATOR, OPERATOR_SESSION_ID, provenance
 from server.core.protocol import (
     OPERATOR_MAX_FRAME_BYTES,
     Ack,
@@ -49,6 +50,7 @@ from server.core.protocol import (
     OperatorAction,
     OperatorCommand,
     OperatorInput,
+    OperatorLinkReport,
     ProtocolError,
     decode,
     encode,
@@ -234,6 +236,8 @@ class _Connection:
                     await self.on_input(message)
                 case OperatorCommand():
                     await self.on_command(message)
+                case OperatorLinkReport():
+                    self.station.sessions.report_link(self.client.client_id, message)
                 case _:
                     await self.error(
                         ErrorCode.UNKNOWN_MESSAGE_TYPE,
@@ -256,6 +260,8 @@ class _Connection:
                 await self.error(
                     ErrorCode.FORBIDDEN, "claim the control lease before sending input", throttle=True
                 )
+            case InputOutcome.LATE if self.metrics is not None:  # taken as no input (link_quality)
+                self.metrics.rejected_frames.labels("late_by_client_clock").inc()
             case _:
                 pass
 
@@ -296,7 +302,10 @@ class _Connection:
                         task=config.default_task,
                         seed=None,
                         source=EpisodeSource.COLLECTION,
-                        metadata={"operator": self.client.label, **self.extra},
+                        metadata=provenance(
+                            participant=self.client.label,
+                            more={OPERATOR: self.client.label, OPERATOR_SESSION_ID: self.session_id},
+                        ),
                     )
                 )
                 await self.send(Ack(request_id=0, detail=f"episode {episode_id} started"))

@@ -62,13 +62,14 @@ def fake_evaluate(
     max_ticks: int,
     record_dir: str,
     id_prefix: str,
+    metadata: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Real rollouts on the fake adapter with a proportional reaching policy (no MuJoCo, no torch)."""
     from robot_adapters.fake import FakeAdapter
     from server.lab.rollouts import RolloutConfig, RolloutRecording, run_rollouts
     from tests.server.lab.policies import ReachPolicy
 
-    recording = RolloutRecording(Path(record_dir), task, id_prefix)
+    recording = RolloutRecording(Path(record_dir), task, id_prefix, metadata=metadata or {})
     with FakeAdapter() as adapter:
         summary = run_rollouts(
             ReachPolicy(), adapter, RolloutConfig(n_rollouts, seed, max_ticks), report, recording

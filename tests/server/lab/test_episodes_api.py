@@ -23,7 +23,8 @@ def test_start_stop_label_discard_download(client: TestClient, station: StandInS
     assert started["status"] == "running" and started["mode"] == "blendagger"
     assert station.modes_set == ["blendagger"]
     meta = station.started[0]["metadata"]
-    assert (meta["round_id"], meta["who"], meta["lineage_training_target"]) == (round_id, "P01", "blended")
+    assert (meta["round_id"], meta["who"], meta["training_target"]) == (round_id, "P01", "blended")
+    assert (meta["round"], meta["lineage"]) == (1, str(setup["lineage"]["id"]))  # round index 0 -> round 1
     assert station.started[0]["seed"] == 7 and station.started[0]["task"] == "lift"
 
     # wrong order of calls: a second start while one runs, a label while running

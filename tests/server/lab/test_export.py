@@ -14,6 +14,7 @@ from fastapi.testclient import TestClient
 
 from server.core.episode_format import COLUMN_NAMES, EpisodeSource
 from server.core.episode_reader import read_episode
+from server.interop.robomimic_hdf5 import robomimic_obs_key
 from server.lab.context import LabContext
 from server.lab.db import EpisodeRow, EpisodeStatus, Round, fetch
 from server.lab.export_hdf5 import EpisodeLabels, ExportError, export_episodes
@@ -27,6 +28,7 @@ def _check_demo(demo: h5py.Group, path: Path, success: bool) -> None:
     n = episode.n_ticks
     assert demo.attrs["num_samples"] == n and demo.attrs["episode_id"] == episode.header.episode_id
     for key, values in episode.observation.items():
+        key = robomimic_obs_key(key)  # noqa: PLW2901 - robomimic's name ("object-state" -> "object")
         np.testing.assert_array_equal(demo["obs"][key][()], values)
         np.testing.assert_array_equal(demo["next_obs"][key][:-1], values[1:])
         np.testing.assert_array_equal(demo["next_obs"][key][-1], values[-1])
@@ -65,7 +67,7 @@ def test_export_episodes_layout(tmp_path: Path) -> None:
         _check_demo(data["demo_2"], demo, success=True)  # the database label wins
         assert bool(data["demo_1"].attrs["interrupted"]) and data["demo_1"].attrs["highest_subtask"] == 1
         assert data["demo_2"].attrs["round_id"] == 4 and data["demo_0"].attrs["highest_subtask"] == -1
-        assert sorted(file["mask"]) == ["source_collection", "source_demo", "successful"]
+        assert sorted(file["mask"]) == ["source_collection", "source_demo", "successful", "train", "valid"]
         assert [n.decode() for n in file["mask"]["successful"][()]] == ["demo_0", "demo_2"]
     assert [p.name for p in out.parent.iterdir()] == ["x.hdf5"]  # no temporary left behind
 

@@ -1,10 +1,11 @@
 // The operator page: wires devices, the websocket, the live display, the cameras and the 3D view.
 
-import { AlphaHistory, drawAlphaChart, holdBanner, updateAlphaBars } from "./display.js";
+import { AlphaHistory, drawAlphaChart, holdBanner, policyWarning, updateAlphaBars } from "./display.js";
 import { CameraPanel } from "./cameras.js";
 import { GamepadSource, KeyboardSource, SpaceMouseSource, XrControllerSource } from "./devices.js";
 import { AXES, combineTwists, normaliseSettings, shapeTwist } from "./input.js";
 import { OperatorLink } from "./connection.js";
+import { mountLoadMonitor } from "./load_monitor.js";
 
 const SETTINGS_KEY = "blendagger.inputSettings.v1";
 const INPUT_RATE_HZ = 60;
@@ -131,6 +132,9 @@ function render() {
     setText("hold-title", hold.title);
     setText("hold-reason", hold.text);
   }
+  const caveat = policyWarning(s);
+  $("policy-warning").hidden = caveat === null;
+  setText("policy-warning-text", caveat ?? "");
   setText("val-episode-id", s.episode_id ? `${s.episode_id} · tick ${s.episode_tick}` : "–");
   const rtt = link.quality.medianRttMs;
   setText("val-rtt", rtt === null ? "–" : `${rtt.toFixed(0)} ms`);
@@ -314,12 +318,22 @@ setInterval(tick, 1000 / INPUT_RATE_HZ);
 setInterval(() => link.sendCommand("ping"), PING_PERIOD_MS);
 mountScene();
 const cameras = token ? mountCameras() : null;
+// Input keeps its own 60 Hz timer above; the monitor sheds 3D-view and camera work when this
+// computer falls behind, and reports the link so the station can judge input by our clock.
+const load = mountLoadMonitor({
+  sceneFrame: $("scene-frame"),
+  cameras,
+  link,
+  anchor: $("hold-banner"),
+  keepFull: params.get("degrade") === "off",
+});
 
 // For tests and debugging from the console.
 globalThis.blendagger = {
   link,
   history,
   cameras,
+  load,
   xr,
   get state() { return lastState; },
   get command() { return lastCommand; },

@@ -138,6 +138,8 @@ export class CameraPanel {
     this.finished = false; // refused, or a station without cameras: no reconnects
     this.backoffMs = 500;
     this.decodeErrors = 0;
+    this.minFrameIntervalMs = 0; // load_monitor.js: skip frames sooner than this per camera (Infinity: paused)
+    this.skippedFrames = 0;
   }
 
   connect() {
@@ -192,6 +194,11 @@ export class CameraPanel {
     const view = this.state.frame(header, nowMs);
     const tile = view && this.tiles.get(view.name);
     if (!tile) return this.ack(header.seq);
+    if (nowMs - (tile.shownAtMs ?? -Infinity) < this.minFrameIntervalMs) {
+      this.skippedFrames += 1; // not decoded: a slow page saves the work (acked, so the stream goes on)
+      return this.ack(header.seq);
+    }
+    tile.shownAtMs = nowMs;
     this.show(tile, header).finally(() => this.ack(header.seq));
   }
 

@@ -1,6 +1,6 @@
 // The operator websocket: connect with the session token, decode frames, measure quality.
 
-import { decodeFrame, encodeOperatorCommand, encodeOperatorInput, ProtocolError } from "./protocol.js";
+import { decodeFrame, encodeLinkReport, encodeOperatorCommand, encodeOperatorInput, ProtocolError } from "./protocol.js";
 
 export const CLOSE_POLICY_VIOLATION = 1008;
 export const CLOSE_SESSION_ENDED = 4401; // the operator session was revoked or expired
@@ -65,6 +65,11 @@ export class LinkQuality {
 
   get medianRttMs() {
     return median(this.rttMs);
+  }
+
+  /** The least delayed recent round trip (the station's clock-offset estimate uses it). */
+  get minRttMs() {
+    return this.rttMs.length ? Math.min(...this.rttMs) : null;
   }
 
   /** Input sent -> snapshot of the tick that applied it (includes waiting for the tick). */
@@ -168,6 +173,15 @@ export class OperatorLink {
     this.ws.send(encodeOperatorInput({ seq, twist, gripper, gripperActive, clientTimeMs }));
     this.quality.inputSent(seq, clientTimeMs);
     this.framesSent += 1;
+    return true;
+  }
+
+  /** This page's frame delay, timer lag and view level, with its median round trip (load_monitor.js). */
+  sendLinkReport({ frameDelayMs = 0, eventLoopLagMs = 0, viewLevel = 0 }) {
+    if (!this.open) return false;
+    const rttMs = this.quality.medianRttMs ?? 0;
+    const rttMinMs = this.quality.minRttMs ?? 0;
+    this.ws.send(encodeLinkReport({ clientTimeMs: nowMs(), rttMs, rttMinMs, frameDelayMs, eventLoopLagMs, viewLevel }));
     return true;
   }
 

@@ -119,6 +119,13 @@ export function updateAlphaBars(container, groupNames, alpha, intervening) {
   });
 }
 
+/** The standing caveat about the policy (e.g. its confidence is fixed at C = 1, so alpha
+ * follows the operator's input alone), or null. Shown beside, not instead of, a hold banner. */
+export function policyWarning(s) {
+  const text = typeof s.policy_warning === "string" ? s.policy_warning.trim() : "";
+  return text ? text : null;
+}
+
 /** The banner for a snapshot: null when the robot moves normally (and recording works). */
 export function holdBanner(s) {
   const reason = s.hold_reason || "";

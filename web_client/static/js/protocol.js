@@ -45,6 +45,28 @@ export function encodeOperatorCommand(action, clientTimeMs = 0) {
   return encode({ type: "operator_command", v: PROTOCOL_VERSION, action, client_time_ms: f64(clientTimeMs) });
 }
 
+/**
+ * OperatorLinkReport frame: this page's link and load, for the station's clock offset and the
+ * staff console (server/station/link_quality.py). Times in ms, all >= 0; viewLevel an integer.
+ */
+export function encodeLinkReport({ clientTimeMs, rttMs = 0, rttMinMs = 0, frameDelayMs = 0, eventLoopLagMs = 0, viewLevel = 0 }) {
+  const checked = [["rttMs", rttMs], ["rttMinMs", rttMinMs], ["frameDelayMs", frameDelayMs], ["eventLoopLagMs", eventLoopLagMs]];
+  for (const [name, v] of checked) {
+    if (!Number.isFinite(v) || v < 0) throw new ProtocolError(`${name} must be a finite number >= 0, got ${v}`);
+  }
+  if (!Number.isInteger(viewLevel) || viewLevel < 0 || viewLevel > 9) throw new ProtocolError(`viewLevel ${viewLevel} not in [0, 9]`);
+  return encode({
+    type: "link_report",
+    v: PROTOCOL_VERSION,
+    client_time_ms: f64(clientTimeMs),
+    rtt_ms: f64(rttMs),
+    rtt_min_ms: f64(rttMinMs),
+    frame_delay_ms: f64(frameDelayMs),
+    event_loop_lag_ms: f64(eventLoopLagMs),
+    view_level: viewLevel,
+  });
+}
+
 /** Decode a server frame into a plain object with `type`; throws ProtocolError if malformed. */
 export function decodeFrame(data) {
   let payload;

@@ -3,6 +3,7 @@
 import { AlphaHistory, drawAlphaChart, GROUP_COLOURS } from "./display.js";
 import { parseEpisode, row } from "./episode.js";
 import { absoluteLink, expiresText, successSeries } from "./staff_data.js";
+import { mountStudyConsole } from "./study_console.js";
 
 const TOKEN_KEY = "blendagger.staffToken";
 const $ = (id) => document.getElementById(id);
@@ -253,5 +254,8 @@ $("btn-token").addEventListener("click", () => {
 });
 $("btn-session").addEventListener("click", () => createSession().catch(reportError));
 $("btn-recent").addEventListener("click", () => loadRecentEpisodes().catch(reportError));
+const studies = mountStudyConsole($("study-console"), { api, token: () => token });
+$("btn-token").addEventListener("click", () => studies.refresh());
 refresh();
+studies.refresh();
 setInterval(() => token && loadJobs().catch(reportError), 2000);

@@ -1,0 +1,192 @@
+"""What the person wants the robot to do next: their own plan, not the demos' scripted expert.
+
+A person's plan is a short list of waypoints they choose from what they see (the object's pose),
+followed with their own gains: the intended twist is ``gain_per_m x (waypoint - position)``
+(translation) and ``rotation_gain_per_rad x`` the axis-angle error (rotation), each capped at
+norm 1, i.e. a desired speed in the device's normalised units. The waypoints, gains and
+tolerances are per person (:class:`~robot_adapters.operator_model.person.IntentParams`), so
+two simulated people approach the same cube differently and neither moves like the scripted
+expert that recorded the base demonstrations (which servoes with 10 per metre, straight above
+the object at its own hover height). Human reaching is planned as a sequence of via-points and
+executed with a speed that scales with the distance still to go: Flash & Hogan (1985), "The
+coordination of arm movements", J. Neurosci. 5(7); Fitts (1954), J. Exp. Psychol. 47.
+
+Planners: :class:`LiftIntent` (MuJoCo Lift: line up beside-above the cube, over it, descend,
+close, lift), :class:`FakeReachIntent` (the fake adapter's reach-and-close task) and, for tasks
+without a planner of their own yet (pick_place_can, door, cupboard_stowing),
+:class:`ExpertIntent`, which follows the scripted expert's plan: that one *is* the demos'
+expert, and says so in ``name``. :func:`make_intent` picks by task.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple, Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+from robot_adapters.operator_model.person import IntentParams
+from robot_adapters.rotations import matrix_to_axis_angle, rot_z, yaw_of_matrix
+
+Array = npt.NDArray[np.float64]
+R_DOWN = np.diag([1.0, -1.0, -1.0])  # gripper pointing down (robosuite's Panda)
+
+
+class Intent(NamedTuple):
+    """The person's plan at one tick."""
+
+    twist: Array  # (6,) intended motion, normalised, norm of each part <= 1
+    gripper: float  # -1 open, +1 closed
+    position_m: Array  # (3,) the end effector's position now
+    waypoint_m: Array  # (3,) the waypoint the person is heading for
+    phase: int  # index of the plan's step (increases as the task progresses)
+    tolerance_m: float  # distance at which the person takes the waypoint as reached
+
+
+class IntentSource(Protocol):
+    """A planner for one person on one task."""
+
+    name: str
+
+    def reset(self) -> None: ...
+
+    def plan(self) -> Intent: ...
+
+
+def capped(vector: Array, limit: float = 1.0) -> Array:
+    """``vector`` scaled down to norm ``limit`` if longer."""
+    norm = float(np.linalg.norm(vector))
+    return vector * (limit / norm) if norm > limit else vector
+
+
+def toward(position: Array, waypoint: Array, gain_per_m: float) -> Array:
+    """(3,) intended translation towards ``waypoint``: proportional, capped at norm 1."""
+    return capped((np.asarray(waypoint) - position) * gain_per_m)
+
+
+class FakeReachIntent:
+    """The fake adapter's task (reach a goal point, close): line up beside-above, reach, close."""
+
+    name = "fake_reach"
+
+    def __init__(self, adapter: Any, params: IntentParams) -> None:
+        self.adapter = adapter
+        self.params = params
+        self.reset()
+
+    def reset(self) -> None:
+        self.phase = 0
+        self._dwell = 0
+
+    def plan(self) -> Intent:
+        p = self.params
+        state = self.adapter.privileged_state()
+        position = np.asarray(state["ee_pos"], dtype=np.float64)
+        goal = np.asarray(state["goal_pos"], dtype=np.float64)
+        line_up = goal + np.array([*p.approach_offset_m, 0.5 * p.hover_m])
+        if self.phase == 0 and np.linalg.norm(line_up - position) < p.waypoint_tolerance_m * 2:
+            self.phase = 1
+        waypoint = line_up if self.phase == 0 else goal
+        if self.phase == 1 and np.linalg.norm(goal - position) < p.waypoint_tolerance_m:
+            self.phase = 2
+        gripper = 1.0 if self.phase == 2 else -1.0
+        twist = np.zeros(6)
+        twist[:3] = toward(position, waypoint, p.gain_per_m)
+        return Intent(twist, gripper, position, waypoint, self.phase, p.waypoint_tolerance_m)
+
+
+class LiftIntent:
+    """MuJoCo Lift: line up (beside-above the cube), over it, descend, close, lift."""
+
+    name = "lift"
+
+    def __init__(self, adapter: Any, params: IntentParams, control_rate_hz: float = 30.0) -> None:
+        self.adapter = adapter
+        self.params = params
+        self.rate_hz = control_rate_hz
+        self.reset()
+
+    def reset(self) -> None:
+        self.phase = 0
+        self._dwell_ticks = 0
+
+    def _state(self) -> tuple[Array, Array, Array, Array, float, float]:
+        env = self.adapter.env
+        with self.adapter.lock:
+            data = env.sim.data
+            site = env.robots[0].eef_site_id["right"]
+            position = np.array(data.site_xpos[site], dtype=np.float64)
+            rotation = np.array(data.site_xmat[site], dtype=np.float64).reshape(3, 3)
+            cube = np.array(data.body_xpos[env.cube_body_id], dtype=np.float64)
+            cube_rot = np.array(data.body_xmat[env.cube_body_id], dtype=np.float64).reshape(3, 3)
+            table_z = float(env.model.mujoco_arena.table_offset[2])
+            width = float(
+                sum(abs(q) for q in data.qpos[env.robots[0]._ref_gripper_joint_pos_indexes["right"]])
+            )
+        return position, rotation, cube, cube_rot, table_z, width
+
+    def plan(self) -> Intent:
+        p = self.params
+        position, rotation, cube, cube_rot, table_z, width = self._state()
+        grasp = cube + np.array([0.0, 0.0, p.grasp_offset_m])
+        above = grasp + np.array([0.0, 0.0, p.hover_m])
+        line_up = above + np.array([*p.approach_offset_m, 0.0])
+        lifted = np.array([grasp[0], grasp[1], table_z + p.lift_height_m])
+        tol = p.waypoint_tolerance_m
+        waypoints = (line_up, above, grasp, grasp, lifted)
+        if self.phase in (0, 1, 2) and np.linalg.norm(waypoints[self.phase] - position) < tol:
+            self.phase += 1
+        if self.phase == 3:
+            self._dwell_ticks += 1
+            if self._dwell_ticks >= round(p.grasp_dwell_s * self.rate_hz):
+                self.phase = 4
+        if self.phase == 4 and width < 0.002:  # fingers shut on nothing: dropped it, start over
+            self.phase, self._dwell_ticks = 0, 0
+        waypoint = waypoints[self.phase]
+        twist = np.zeros(6)
+        twist[:3] = toward(position, waypoint, p.gain_per_m)
+        yaw_now = yaw_of_matrix(rotation @ R_DOWN.T)
+        cube_yaw = yaw_of_matrix(cube_rot)
+        yaw = cube_yaw + (np.pi / 2) * np.round((yaw_now - cube_yaw) / (np.pi / 2))
+        target_rot = rot_z(float(yaw)) @ R_DOWN
+        error = matrix_to_axis_angle(np.asarray(target_rot @ rotation.T, dtype=np.float64))
+        twist[3:] = capped(error * p.rotation_gain_per_rad)
+        gripper = 1.0 if self.phase >= 3 else -1.0
+        return Intent(twist, gripper, position, waypoint, self.phase, tol)
+
+
+class ExpertIntent:
+    """The scripted expert's plan as the intent (tasks without a planner of their own).
+
+    The waypoint is the expert's servo target recovered from its translation command
+    (``position + command / position_per_m``; nearer than the real target while the command is
+    capped) and the phase is the expert's phase.
+    """
+
+    def __init__(self, expert: Any) -> None:
+        self.expert = expert
+        self.name = f"scripted_expert:{getattr(expert, 'name', 'expert')}"
+
+    def reset(self) -> None:
+        self.expert.reset()
+
+    def plan(self) -> Intent:
+        action = np.asarray(self.expert.act(), dtype=np.float64)
+        position = np.asarray(self.expert.eef()[0], dtype=np.float64)
+        gain = float(self.expert.gains.position_per_m)
+        waypoint = position + action[:3] / gain
+        return Intent(action[:6].copy(), float(action[6]), position, waypoint, int(self.expert.phase), 0.015)
+
+
+def make_intent(adapter: Any, params: IntentParams, control_rate_hz: float = 30.0) -> IntentSource:
+    """The person's planner for the adapter's task (a connected adapter)."""
+    from robot_adapters.fake import FakeAdapter
+
+    if isinstance(adapter, FakeAdapter):
+        return FakeReachIntent(adapter, params)
+    task = getattr(getattr(adapter, "task", None), "name", None)
+    if task == "lift":
+        return LiftIntent(adapter, params, control_rate_hz)
+    from robot_adapters.expert_registry import make_expert
+
+    return ExpertIntent(make_expert(adapter))

@@ -1,0 +1,1 @@
+"""Interoperation with the field's tools: LeRobot and robomimic datasets, openpi and LeRobot policies."""

@@ -1,0 +1,193 @@
+"""Operator model v2, the person: adaptation, one release rule for every method, seeds, population."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import numpy.typing as npt
+import pytest
+
+from robot_adapters.fake import FakeAdapter, FakeConfig
+from robot_adapters.operator_model import (
+    Adaptation,
+    AdaptationParams,
+    DecisionInputs,
+    DecisionParams,
+    FakeReachIntent,
+    InterventionDecision,
+    SimulatedPerson,
+    population,
+    sample_person,
+)
+from robot_adapters.operator_model.synthetic import WanderingPolicy
+from robot_adapters.simulated_operator import OperatorProfile, SimulatedOperator
+from server.core.arbitration import ArbitrationConfig, ArbitrationState, arbitrate, mode_from_name
+from server.experiment.config import ExperimentConfig, ExperimentConfigError, profile
+from server.experiment.operator_choice import OperatorChoice
+
+RATE_HZ = 30.0
+
+
+def test_adaptation_pushes_harder_while_the_robot_lags_and_eases_off_when_it_follows() -> None:
+    delay = 6
+    adaptation = Adaptation(AdaptationParams(), RATE_HZ, delay)
+    command = np.array([0.4, 0.0, 0.0, 0.0, 0.0, 0.0])
+    lagging = [adaptation.update(command, 0.3 * command) for _ in range(60)]
+    assert lagging[delay - 1] == 1.0  # nothing seen yet within the reaction delay
+    assert np.all(np.diff(lagging) >= 0) and lagging[-1] > 1.5
+    following = [adaptation.update(command, command) for _ in range(90)]
+    assert following[-1] < following[delay]  # eases off ...
+    assert following[-1] >= 1.0 and following[-1] < 1.1  # ... back towards its own choice
+    overshoot = [adaptation.update(command, 1.8 * command) for _ in range(60)]
+    assert overshoot[-1] < 1.0  # a robot that moves more than asked: push less
+
+
+def _inputs(executed: npt.NDArray[np.float64], position: float, phase: int = 0) -> DecisionInputs:
+    return DecisionInputs(
+        intent_twist=np.array([0.8, 0.0, 0.0, 0.0, 0.0, 0.0]),
+        executed=executed,
+        position_m=np.array([position, 0.0, 0.0]),
+        waypoint_m=np.array([0.3, 0.0, 0.0]),
+        phase=phase,
+        tolerance_m=0.01,
+    )
+
+
+def _decisions(executed_while_on: str) -> list[bool]:
+    """The same task states; only what the robot executed while the person pushed differs
+    (HG-DAgger: exactly the person's command; blended: half of it plus the policy's drift)."""
+    decision = InterventionDecision(DecisionParams(), RATE_HZ)
+    drift = np.array([0.0, 0.8, 0.0, 0.0, 0.0, 0.0])
+    command = np.array([0.8, 0.0, 0.0, 0.0, 0.0, 0.0])
+    out = []
+    for tick in range(200):
+        position = min(0.3, 0.002 * max(0, tick - 20))  # the state: the same in both runs
+        if decision.intervening:
+            executed = command if executed_while_on == "gated" else 0.5 * command + 0.5 * drift
+        else:
+            executed = drift
+        out.append(decision.update(_inputs(executed, position)))
+    return out
+
+
+def test_the_release_rule_is_the_same_whatever_was_executed() -> None:
+    gated, blended = _decisions("gated"), _decisions("blended")
+    assert any(gated) and not all(gated[gated.index(True) :])  # it intervened and let go
+    assert gated == blended
+
+
+def test_the_old_operator_lets_go_sooner_when_the_executed_action_is_its_command() -> None:
+    """The asymmetry v2 removes: v1 compares its plan with the executed action."""
+
+    class Plan:
+        def act(self) -> npt.NDArray[np.float64]:
+            return np.array([0.8, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0])
+
+    releases = {}
+    for kind in ("gated", "blended"):
+        old = SimulatedOperator(Plan(), OperatorProfile(noise_std=0.0), RATE_HZ)
+        drift = np.array([0.0, 0.8, 0.0, 0.0, 0.0, 0.0, 0.0])
+        executed = drift
+        released = None
+        for tick in range(300):
+            command = old.step(executed)
+            if old.intervening:
+                twist = np.array([*command.twist, 0.0])
+                executed = twist if kind == "gated" else 0.5 * twist + 0.5 * drift
+            else:
+                if old.n_interventions and released is None:
+                    released = tick
+                executed = drift
+        releases[kind] = released
+    assert releases["gated"] is not None and releases["gated"] != releases["blended"]
+
+
+def _closed_loop(
+    mode: str, person_index: int = 0, seed: int = 0, ticks: int = 240
+) -> tuple[list[tuple[float, ...]], SimulatedPerson]:
+    adapter = FakeAdapter(FakeConfig(start_noise_m=0.1, seed=seed))
+    adapter.connect()
+    adapter.reset(seed=seed)
+    person = sample_person("expert", person_index)
+    operator = SimulatedPerson(FakeReachIntent(adapter, person.intent), person, RATE_HZ, seed)
+    policy = WanderingPolicy(adapter, seed)
+    config = ArbitrationConfig()
+    state = ArbitrationState.initial(config.groups)
+    executed = np.zeros(7)
+    twists = []
+    for _ in range(ticks):
+        command = operator.step(executed)
+        twists.append(command.twist)
+        result = arbitrate(
+            operator.human_action(command), policy.act(), 0.9, state, mode_from_name(mode), config,
+            command.gripper_active,
+        )  # fmt: skip
+        state = result.state
+        executed = adapter.command(result.blended).action
+    return twists, operator
+
+
+def test_a_person_is_deterministic_for_a_seed_and_varies_with_it() -> None:
+    first, op = _closed_loop("blendagger", seed=1)
+    again, _ = _closed_loop("blendagger", seed=1)
+    other, _ = _closed_loop("blendagger", seed=2)
+    assert op.n_interventions > 0
+    assert first == again
+    assert first != other
+
+
+def test_the_population_is_seeded_and_varied() -> None:
+    experts = population("expert", 8)
+    assert len({p.participant_id for p in experts}) == 8
+    assert population("expert", 8) == experts
+    assert population("expert", 8, seed=1) != experts
+    for trait in ("preferred_deflection", "reaction_delay_s", "noise_coefficient"):
+        values = [getattr(p.motor, trait) for p in experts]
+        assert np.std(values) > 0
+    novices = population("novice", 8)
+    assert np.mean([p.motor.reaction_delay_s for p in novices]) > np.mean(
+        [p.motor.reaction_delay_s for p in experts]
+    )
+    assert {p.group for p in novices} == {"novice"}
+    assert len({p.intent.gain_per_m for p in experts}) == 8  # each person plans with their own gains
+    with pytest.raises(ValueError, match="valid: expert, novice"):
+        sample_person("pilot", 0)
+
+
+def test_the_experiment_config_offers_v2_and_old_configs_still_read() -> None:
+    config = replace(profile("smoke"), operator_model="population", operator_preset="novice")
+    assert ExperimentConfig.from_json(config.to_json()) == config
+    assert "operator_model" not in profile("smoke").to_json()  # old experiments resume unchanged
+    with pytest.raises(ExperimentConfigError, match="operator_model"):
+        replace(profile("smoke"), operator_model="v3")
+
+
+def test_population_episodes_meet_the_same_people_and_keep_the_input_sequence() -> None:
+    adapter = FakeAdapter(FakeConfig())
+    adapter.connect()
+    adapter.reset(seed=0)
+    choice = OperatorChoice("population", "expert", None, adapter, RATE_HZ)
+    first = choice.for_episode(0, 100)
+    for _ in range(5):
+        first.step(np.zeros(7))
+    second = choice.for_episode(1, 101)
+    assert second.seq == first.seq == 5
+    assert choice.metadata(first) == {"participant": "expert-0-0"}
+    assert choice.for_episode(4, 104).person == first.person  # POPULATION_SIZE people, cycled
+    with pytest.raises(ValueError, match="valid: expert, novice"):
+        OperatorChoice("population", "pilot", None, adapter, RATE_HZ)
+
+
+def test_the_scripted_operator_stays_the_default_and_one_object_across_episodes() -> None:
+    from robot_adapters.reference_policies import FakeReachExpert
+
+    adapter = FakeAdapter(FakeConfig())
+    adapter.connect()
+    adapter.reset(seed=0)
+    assert profile("smoke").operator_model == "scripted"
+    choice = OperatorChoice("scripted", "novice", FakeReachExpert(adapter), adapter, RATE_HZ)
+    first = choice.for_episode(0, 100)
+    assert isinstance(first, SimulatedOperator) and choice.for_episode(1, 101) is first
+    assert first.profile.reaction_delay_s == 0.6  # the old novice preset
+    assert choice.metadata(first) == {}
