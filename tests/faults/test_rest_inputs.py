@@ -93,6 +93,27 @@ def test_the_route_walk_finds_the_id_routes() -> None:
     assert len(INT_ID_PARAMS) >= 18 and "/api/jobs/{job_id}" in paths and "/api/episodes" in paths
 
 
+def _participant_auth(service: Service) -> dict[str, str]:
+    """A real participant's token: participant routes answer 401 to anyone else (staff included)
+    before they look at their parameters, so the ids are checked as a participant sends them."""
+    study = service.client.post(
+        "/api/studies",
+        json={
+            "name": "ids",
+            "task": "lift",
+            "methods": ["blendagger"],
+            "policies": [{"label": "base"}],
+            "trials_per_set": 1,
+            "consent_text": "I agree.",
+            "consent_version": "v1",
+        },
+    )
+    assert study.status_code == 201, study.text
+    created = service.client.post(f"/api/studies/{study.json()['id']}/participants", json={"pseudonym": "P1"})
+    assert created.status_code == 201, created.text
+    return {"Authorization": f"Bearer {created.json()['token']}"}
+
+
 @pytest.mark.parametrize("value", [2**63, 2**64, -1, 0])
 @pytest.mark.parametrize(("method", "path", "name", "where"), INT_ID_PARAMS, ids=str)
 def test_integer_ids_out_of_range_are_422_naming_the_parameter(
@@ -104,7 +125,8 @@ def test_integer_ids_out_of_range_are_422_naming_the_parameter(
         url = url.replace(f"{{{param}}}", str(value) if (where, param) == ("path", name) else "1")
     params = {name: value} if where == "query" else None
     body = {} if method in ("POST", "PUT", "PATCH") else None
-    response = service.client.request(method, url, params=params, json=body)
+    headers = _participant_auth(service) if path.startswith("/api/participant/") else None
+    response = service.client.request(method, url, params=params, json=body, headers=headers)
     detail = refused(response)
     assert any(isinstance(e, dict) and e.get("loc", [None])[-1] == name for e in detail), detail
 
