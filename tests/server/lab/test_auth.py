@@ -12,7 +12,7 @@ from fastapi import FastAPI
 from fastapi.routing import APIRoute
 from fastapi.testclient import TestClient
 
-from server.lab.api import LAB_ROUTERS
+from server.lab.api import LAB_ROUTERS, STAFF_ROUTERS
 from server.lab.auth import STAFF_TOKEN_ENV, AuthError, AuthService, load_or_create_staff_token, token_digest
 from server.lab.context import LabContext
 from server.lab.db import Database, default_database_url
@@ -80,7 +80,7 @@ def test_staff_token_from_env_or_generated_once(tmp_path: Path) -> None:
 
 
 def _staff_routes(_app: FastAPI) -> list[APIRoute]:
-    routes = [r for router in LAB_ROUTERS for r in router.routes if isinstance(r, APIRoute)]
+    routes = [r for router in STAFF_ROUTERS for r in router.routes if isinstance(r, APIRoute)]
     assert all(r.path.startswith("/api/") for r in routes)
     return routes
 
