@@ -26,8 +26,9 @@ import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal, Protocol
 
 from policy_worker.progress import ProgressCallback, TrainingProgress
 from server.core.episode_metadata import CHECKPOINT, TRAINING_SEED, provenance
@@ -37,7 +38,7 @@ from server.experiment.records import record_experiment
 
 if TYPE_CHECKING:
     from server.experiment.evaluate import ShareRunner
-    from server.experiment.executors import Executor
+    from server.experiment.steps import Step
 
 log = logging.getLogger(__name__)
 
@@ -101,7 +102,6 @@ class ExperimentRunner:
 
     def run(self, executor: Executor | None = None) -> Path:
         """Every step not yet done (by ``executor``: default the local one); the report path."""
-        from server.experiment.executors import LocalExecutor
         from server.experiment.steps import graph
 
         root = self.paths.root
@@ -350,3 +350,26 @@ def _added_methods(existing: dict[str, Any], wanted: dict[str, Any]) -> list[str
         return None
     known = {m["name"] for m in existing["methods"]}
     return [m["name"] for m in wanted["methods"] if m["name"] not in known]
+
+
+# ----------------------------------------------------------------- executors
+# Who runs the step graph (``server.experiment.steps``). They live here, beside the runner they
+# drive, so that the runner and its executors form no import cycle; ``server.experiment.executors``
+# re-exports them, and ``server.experiment.ray_executor`` adds the Ray one.
+
+ExecutorName = Literal["local", "ray"]
+
+
+class Executor(Protocol):
+    def run(self, runner: ExperimentRunner, steps: list[Step], ledger: Ledger) -> None:
+        """Run every step of ``steps`` not in ``ledger`` and record each in it."""
+        ...
+
+
+@dataclass(frozen=True)
+class LocalExecutor:
+    """The steps in graph order, in this process (the runner's behaviour before executors)."""
+
+    def run(self, runner: ExperimentRunner, steps: list[Step], ledger: Ledger) -> None:
+        for step in steps:
+            runner._step(ledger, step.key, partial(step.run, runner))
