@@ -46,11 +46,21 @@ def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
 
 
 @pytest.fixture(scope="package")
-def browser(live: Any) -> Iterator[Any]:
+def headless_chromium() -> Iterator[Any]:
+    """The one Chromium of the package: Playwright's sync API allows one instance per thread, so
+    every module's browser comes from here (a second ``sync_playwright`` fails inside the first)."""
+    reason = _skip_reason()
+    if reason:
+        pytest.skip(reason)
     from tests.browser.harness import chromium
 
     with chromium() as b:
         yield b
+
+
+@pytest.fixture(scope="package")
+def browser(live: Any, headless_chromium: Any) -> Any:
+    return headless_chromium
 
 
 @pytest.fixture

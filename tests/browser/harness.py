@@ -230,3 +230,17 @@ def block_remote_requests(context: Any) -> list[str]:
 
     context.route("**/*", handle)
     return attempted
+
+
+def save_screenshot(page: Any, path: Path, full_page: bool = False) -> bool:
+    """A screenshot for people to look at, never a check: a page drawing WebGL in software on a
+    loaded 2-core machine can miss the compositor frame a screenshot waits for. On a timeout the
+    reason is written beside the path and ``False`` returned; what the test checks is unaffected."""
+    from playwright.sync_api import TimeoutError as PlaywrightTimeout
+
+    try:
+        page.screenshot(path=str(path), full_page=full_page, timeout=45_000)
+        return True
+    except PlaywrightTimeout as exc:
+        path.with_suffix(".txt").write_text(f"no screenshot: {exc}\n")
+        return False

@@ -20,6 +20,7 @@ import pytest
 
 from robot_adapters.cameras import read_stamp
 from tests.browser.conftest import ARTIFACTS, _skip_reason
+from tests.browser.harness import save_screenshot
 from tests.browser.test_operator_page import claim, open_page, wait_until
 
 pytestmark = pytest.mark.timeout(180)
@@ -44,11 +45,8 @@ def cam_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
 
 
 @pytest.fixture(scope="module")
-def cam_browser(cam_server: Any) -> Iterator[Any]:
-    from tests.browser.harness import chromium
-
-    with chromium() as browser:
-        yield browser
+def cam_browser(cam_server: Any, headless_chromium: Any) -> Any:
+    return headless_chromium
 
 
 @pytest.fixture
@@ -117,7 +115,7 @@ def test_both_camera_views_appear_and_show_new_frames(cam_server: Any, cam_conte
         shown = int(tile(page, camera)["frames"]) - frames_before[camera]
         assert shown >= 5, f"camera {camera}: {shown} frames in 1.5 s"  # a liveness bound, not a rate
         assert re.fullmatch(r"age \d+ ms", tile(page, camera)["age"]), tile(page, camera)
-    page.screenshot(path=str(ARTIFACTS / "operator_cameras.png"))
+    save_screenshot(page, ARTIFACTS / "operator_cameras.png")
     assert attempted == [], f"the page tried to leave the machine: {attempted}"
 
 
@@ -144,7 +142,7 @@ def test_a_paused_camera_shows_stale_and_the_robot_holds(cam_server: Any, cam_co
         page.wait_for_timeout(700)
         later = tile(page, "wrist")["overlay"]
         assert float(later.split()[1]) >= float(overlay.split()[1]) + 0.4, (overlay, later)  # the age grows
-        page.screenshot(path=str(ARTIFACTS / "operator_camera_stale.png"))
+        save_screenshot(page, ARTIFACTS / "operator_camera_stale.png")
         wrist.resume()
         wait_until(lambda: tile(page, "wrist")["kind"] == "live", 10, "the wrist view live again", page)
         wait_until(lambda: not station.snapshot().holding, 10, "control resumed", page)

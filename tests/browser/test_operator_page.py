@@ -12,7 +12,7 @@ import numpy as np
 import numpy.typing as npt
 import pytest
 
-from tests.browser.harness import block_remote_requests
+from tests.browser.harness import block_remote_requests, save_screenshot
 
 pytestmark = pytest.mark.timeout(150)
 
@@ -154,7 +154,7 @@ def test_held_keys_move_the_end_effector_and_lower_alpha_of_their_group(
 
     page.keyboard.down("KeyD")
     page.wait_for_timeout(300)
-    page.screenshot(path=str(artifacts / "operator_page.png"))
+    save_screenshot(page, artifacts / "operator_page.png")
     page.keyboard.up("KeyD")
     page.click("#btn-stop")
     page.wait_for_selector('body[data-episode="idle"]', state="attached", timeout=10_000)
@@ -210,7 +210,7 @@ def test_the_3d_view_receives_scene_updates(live: Any, browser: Any, context: An
         # The view renders at most 30 Hz from its own thread: give it time rather than sample once.
         wait_until(lambda: view.frames_rendered > rendered, 30, "the 3D view rendering new frames", page)
         assert view.n_clients >= 1
-        page.screenshot(path=str(artifacts / "operator_page_3d.png"))
+        save_screenshot(page, artifacts / "operator_page_3d.png")
         assert attempted == [], f"the 3D view tried to leave the machine: {attempted}"
     finally:
         viewer_context.close()

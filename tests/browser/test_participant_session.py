@@ -17,7 +17,7 @@ from typing import Any
 import httpx
 import pytest
 
-from tests.browser.harness import STAFF_TOKEN, block_remote_requests
+from tests.browser.harness import STAFF_TOKEN, block_remote_requests, save_screenshot
 from tests.browser.test_operator_page import wait_until
 
 pytestmark = pytest.mark.timeout(420)
@@ -148,7 +148,7 @@ def test_a_participant_takes_a_study_from_one_link(live: Any, browser: Any, arti
         assert all("blendagger" not in label and "hg_dagger" not in label for label in labels), labels
         assert len(set(labels)) == 2, labels
         console.wait_for_selector('#participants tr[data-pseudonym="P01"][data-step="done"]', timeout=30_000)
-        console.screenshot(path=str(artifacts / "study_console.png"), full_page=True)
+        save_screenshot(console, artifacts / "study_console.png", full_page=True)
         assert errors == [] and attempted == []
     finally:
         participant_ctx.close()

@@ -8,7 +8,7 @@ from typing import Any
 import httpx
 import pytest
 
-from tests.browser.harness import STAFF_TOKEN, block_remote_requests
+from tests.browser.harness import STAFF_TOKEN, block_remote_requests, save_screenshot
 
 pytestmark = pytest.mark.timeout(90)
 
@@ -69,7 +69,7 @@ def test_staff_page_plots_an_episodes_alpha(live: Any, context: Any, artifacts: 
     title = page.text_content("#episode-title") or ""
     n_ticks = int(title.split("(")[1].split(" ")[0])
     assert n_ticks >= 30, title
-    page.screenshot(path=str(artifacts / "staff_page.png"), full_page=True)
+    save_screenshot(page, artifacts / "staff_page.png", full_page=True)
 
 
 def test_staff_page_reports_a_wrong_token(live: Any, context: Any) -> None:

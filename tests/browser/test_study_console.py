@@ -13,7 +13,7 @@ from typing import Any
 import httpx
 import pytest
 
-from tests.browser.harness import STAFF_TOKEN, block_remote_requests
+from tests.browser.harness import STAFF_TOKEN, block_remote_requests, save_screenshot
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -114,5 +114,5 @@ def test_the_console_runs_a_study(live: Any, context: Any, artifacts: Path) -> N
     console.wait_for_selector("#study-export[data-directory]", state="attached", timeout=30_000)
     folder = Path(console.get_attribute("#study-export", "data-directory") or "")
     assert (folder / "trials.csv").is_file() and "discarded" in (folder / "trials.csv").read_text()
-    console.screenshot(path=str(artifacts / "study_console_run.png"), full_page=True)
+    save_screenshot(console, artifacts / "study_console_run.png", full_page=True)
     assert errors == []

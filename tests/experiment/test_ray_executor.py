@@ -1,6 +1,6 @@
 """The experiment's step graph (no Ray) and the Ray executor on a local cluster.
 
-The Ray part runs the ``smoke`` profile twice: with the local executor, and on a local Ray
+The Ray part compares the session's local ``smoke`` run (``conftest.py``) with one on a local Ray
 cluster (2 CPUs) whose run is killed in the middle of a fine-tuning step and then resumed. The
 resumed Ray run must record what the local one records, for the same seeds: every step's
 results with the run's folder, episode ids (random suffixes) and checkpoint ids (a random
@@ -19,6 +19,7 @@ import pytest
 
 from server.experiment.config import ExperimentConfig, profile
 from server.experiment.steps import Resources, Step, StepGraphError, check_graph, graph, ready
+from tests.experiment.conftest import SMOKE_METHODS
 
 # ------------------------------------------------------------------ the graph (no Ray)
 
@@ -133,13 +134,14 @@ def _kill_once_training(out: Path, ray: Any) -> Any:
 
 
 @pytest.fixture(scope="module")
-def runs(ray_cluster: Any, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+def runs(
+    ray_cluster: Any, smoke_run: tuple[Path, Any], tmp_path_factory: pytest.TempPathFactory
+) -> dict[str, Any]:
     from server.experiment.ray_executor import RayExecutor
     from server.experiment.runner import ExperimentError, ExperimentRunner, Ledger
 
-    config = profile("smoke", "lift", ("blendagger", "hg_dagger"))
-    local = tmp_path_factory.mktemp("local")
-    ExperimentRunner(config, local).run()
+    config = profile("smoke", "lift", SMOKE_METHODS)
+    local = smoke_run[0]  # the session's local run (tests/experiment/conftest.py)
     out = tmp_path_factory.mktemp("ray")
     with pytest.raises(ExperimentError, match=KILLED):
         ExperimentRunner(config, out).run(RayExecutor(on_submit=_kill_once_training(out, ray_cluster)))

@@ -19,15 +19,6 @@ from server.experiment.runner import ExperimentRunner, Ledger, Paths
 pytestmark = pytest.mark.slow
 
 
-@pytest.fixture(scope="module")
-def smoke_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Ledger]:
-    out = tmp_path_factory.mktemp("smoke")
-    config = profile("smoke", "lift", ("blendagger", "hg_dagger"))
-    db = f"sqlite:///{out / 'experiment.db'}"
-    ExperimentRunner(config, out, database_url=db, command="pytest smoke").run()
-    return out, Ledger.open(out / "ledger.json")
-
-
 def _checkpoint_params(path: Path) -> dict[str, object]:
 
     from policy_worker.checkpoint import load_checkpoint

@@ -135,7 +135,17 @@ def test_executed_actions_are_the_chunk_steps_of_their_tick(
         first_use.setdefault(matches[0], tick)
     switched = [base for base in first_use if base > 0]
     assert len(switched) >= 5
-    assert sum(action is not None for _, action in executed) >= 0.8 * len(executed)
+    # How many ticks hold depends on the machine's speed (a benchmark's business); that a held
+    # tick had nothing to execute does not. A reply is handed to the loop by the broker's thread
+    # after ``replied_at_s``, so only chunks that arrived two ticks before count as available.
+    for tick, action in executed:
+        if action is None:
+            available = [
+                base
+                for base, replied in delayed.replied_at_s.items()
+                if replied < started_at_s[tick] - 2 * PERIOD_S and 0 <= tick - base < horizon
+            ]
+            assert not available, (tick, available)  # a chunk covered it: it should have run
     for base in switched:
         replied = delayed.replied_at_s[base]
         elapsed = sum(1 for t, at in started_at_s.items() if t > base and at < replied)
