@@ -28,6 +28,30 @@ from server.core.policy import ActionChunk, Observation, Policy, PolicySpec
 from server.core.worker_auth import auth_headers
 
 
+def open_policy_socket(
+    url: str, api_key: str | None, timeout_s: float, max_frame_bytes: int
+) -> tuple[ClientConnection, bytes | str]:
+    """A websocket to a policy server (ours or openpi's) and the first frame it sends, its
+    metadata; every way that can fail is a ``PolicyConnectionError`` naming ``url``."""
+    try:
+        conn = connect(
+            url,
+            additional_headers=auth_headers(api_key) or None,
+            open_timeout=timeout_s,
+            max_size=2 * max_frame_bytes,
+            compression=None,
+        )
+    except InvalidStatus as exc:
+        raise PolicyConnectionError(f"{url} refused the connection: HTTP {exc.response.status_code}") from exc
+    except (OSError, InvalidHandshake, TimeoutError) as exc:
+        raise PolicyConnectionError(f"cannot connect to {url}: {exc}") from exc
+    try:
+        return conn, conn.recv(timeout=timeout_s)
+    except (TimeoutError, ConnectionClosed) as exc:
+        conn.close()
+        raise PolicyConnectionError(f"{url} sent no metadata: {exc}") from exc
+
+
 class RemotePolicy(Policy):
     """``Policy`` over ``ws://host:port`` of a ``blendagger worker``."""
 
@@ -63,25 +87,10 @@ class RemotePolicy(Policy):
     def _connect_locked(self) -> p.ServerMetadata:
         if self._conn is not None and self._metadata is not None:
             return self._metadata
-        headers = auth_headers(self.api_key) or None
+        conn, first = open_policy_socket(self.url, self.api_key, self.connect_timeout_s, self.max_frame_bytes)
         try:
-            conn = connect(
-                self.url,
-                additional_headers=headers,
-                open_timeout=self.connect_timeout_s,
-                max_size=2 * self.max_frame_bytes,
-                compression=None,
-            )
-        except InvalidStatus as exc:
-            raise PolicyConnectionError(
-                f"{self.url} refused the connection: HTTP {exc.response.status_code}"
-            ) from exc
-        except (OSError, InvalidHandshake, TimeoutError) as exc:
-            raise PolicyConnectionError(f"cannot connect to {self.url}: {exc}") from exc
-        try:
-            first = conn.recv(timeout=self.connect_timeout_s)
             metadata = p.decode_as(p.ServerMetadata, first if isinstance(first, bytes) else first.encode())
-        except (TimeoutError, ConnectionClosed, p.ProtocolError) as exc:
+        except p.ProtocolError as exc:
             conn.close()
             raise PolicyConnectionError(f"{self.url} sent no valid metadata: {exc}") from exc
         self._conn, self._metadata = conn, metadata

@@ -38,14 +38,14 @@ from collections.abc import Mapping
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from websockets.exceptions import ConnectionClosed, InvalidHandshake, InvalidStatus
-from websockets.sync.client import ClientConnection, connect
+from websockets.exceptions import ConnectionClosed
+from websockets.sync.client import ClientConnection
 
+from policy_worker.client import open_policy_socket
 from policy_worker.errors import PolicyConnectionError, PolicyTimeout, RemotePolicyError
 from policy_worker.openpi_compat import OpenPiLink, actions_from_reply, reply_confidence
 from server.core import protocol as p
 from server.core.policy import ActionChunk, Observation, Policy, PolicySpec
-from server.core.worker_auth import auth_headers
 
 if TYPE_CHECKING:
     from policy_worker.observation_confidence import ObservationConfidence
@@ -105,28 +105,14 @@ class OpenPiPolicy(Policy):
     def _connect_locked(self) -> dict[str, Any]:
         if self._conn is not None and self._metadata is not None:
             return self._metadata
+        conn, first = open_policy_socket(self.url, self.api_key, self.connect_timeout_s, self.max_frame_bytes)
         try:
-            conn = connect(
-                self.url,
-                additional_headers=auth_headers(self.api_key) or None,
-                open_timeout=self.connect_timeout_s,
-                max_size=2 * self.max_frame_bytes,
-                compression=None,
-            )
-        except InvalidStatus as exc:
-            raise PolicyConnectionError(
-                f"{self.url} refused the connection: HTTP {exc.response.status_code}"
-            ) from exc
-        except (OSError, InvalidHandshake, TimeoutError) as exc:
-            raise PolicyConnectionError(f"cannot connect to {self.url}: {exc}") from exc
-        try:
-            first = conn.recv(timeout=self.connect_timeout_s)
             if isinstance(first, str):
                 raise p.MalformedFrame(f"a text frame: {first[:300]}")
             metadata = p.unpackb(first, self.max_frame_bytes)
             if not isinstance(metadata, dict):
                 raise p.MalformedFrame(f"metadata must be a map, got {type(metadata).__name__}")
-        except (TimeoutError, ConnectionClosed, p.ProtocolError) as exc:
+        except p.ProtocolError as exc:
             conn.close()
             raise PolicyConnectionError(f"{self.url} sent no valid openpi metadata: {exc}") from exc
         self._conn, self._metadata = conn, metadata

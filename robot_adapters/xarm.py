@@ -63,6 +63,9 @@ __all__ = ["XArmAdapter", "XArmConfig", "cap_speed_norms", "rpy_to_quat"]
 
 log = logging.getLogger(__name__)
 ZERO_TWIST: Final = [0.0] * 6
+# xArm-Python-SDK return codes (its API code table): an uncleared controller error / warning.
+SDK_UNCLEARED_ERROR: Final = 1
+SDK_UNCLEARED_WARNING: Final = 2
 
 
 def cap_speed_norms(sent: SentCommand) -> SentCommand:
@@ -366,10 +369,29 @@ class XArmAdapter(RobotAdapter):
         code = sdk_code(reply)
         if code == 0:
             return
-        self._fault = f"xArm {what} returned code {code}"
+        self._fault = f"xArm {what} returned code {code}{self._uncleared_detail(code, what)}"
         if self.connected and what != "vc_set_cartesian_velocity":
             self._send_twist(ZERO_TWIST)
         raise AdapterFault(self._fault)
+
+    def _uncleared_detail(self, code: int, what: str) -> str:
+        """For the SDK's codes 1 and 2 ("an uncleared controller error / warning exists"), which
+        error: a call can meet the controller's error before its report thread has delivered it
+        (an e-stop while the loop was sending), and "code 1" alone tells the operator nothing."""
+        if code not in (SDK_UNCLEARED_ERROR, SDK_UNCLEARED_WARNING) or what == "get_err_warn_code":
+            return ""
+        try:
+            reply, codes = self._require_api().get_err_warn_code()
+            error, warn = int(codes[0]), int(codes[1])
+        except Exception:  # a dead link or an odd reply: the bare code is still reported
+            return ""
+        if sdk_code(reply) not in (0, SDK_UNCLEARED_ERROR, SDK_UNCLEARED_WARNING):
+            return ""
+        if error:
+            return f": controller error {describe_code('error', error)}"
+        if warn:
+            return f": controller warning {describe_code('warn', warn)}"
+        return ""
 
     def _require_api(self) -> Any:
         if self.api is None:

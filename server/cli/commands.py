@@ -298,15 +298,32 @@ def _run_server(setup: StationSetup, api_key: str | None) -> int:
     return 0
 
 
+def _token_is_local(settings: Any) -> bool:
+    """Whether the staff token is the one kept in ``<var_dir>/staff_token`` (a local run: printing
+    it is how the person who started the server gets it), rather than one a deployment supplied
+    (``BLENDAGGER_STAFF_TOKEN[_FILE]``, a station file), which must never reach the logs."""
+    from server.lab.auth import STAFF_TOKEN_FILE
+
+    path = Path(settings.var_dir) / STAFF_TOKEN_FILE
+    try:
+        return bool(path.read_text(encoding="utf-8").strip() == settings.staff_token)
+    except OSError:
+        return False
+
+
 def _announce(app: Any, settings: Any, station_id: str) -> None:
     """Once the station runs: print the URL, the staff token and an operator link."""
     deadline = time.monotonic() + 300.0
     while time.monotonic() < deadline and not getattr(app.state, "ready", False):
         time.sleep(0.2)
     base = f"http://{settings.host}:{settings.port}"
-    lines = [f"blendagger is up: {base}/", f"  staff token:    {settings.staff_token}"]
+    local = _token_is_local(settings)
+    shown = settings.staff_token if local else "(supplied by the environment or a secret file; not echoed)"
+    lines = [f"blendagger is up: {base}/", f"  staff token:    {shown}"]
     auth = getattr(app.state, "auth", None)
-    if auth is not None and hasattr(auth, "create_operator_session"):
+    if not local:  # a deployment's logs are read by more people than its staff
+        lines.append(f"  operator links: POST {base}/api/sessions with the staff token")
+    elif auth is not None and hasattr(auth, "create_operator_session"):
         session = auth.create_operator_session(station_id, ttl_s=24 * 3600.0, label="local operator")
         lines.append(f"  operator link:  {base}{session.link}  (valid 24 h)")
     view = getattr(app.state, "scene_view", None)

@@ -219,6 +219,39 @@ def test_a_node_without_the_folder_is_a_clear_error(ray_cluster: Any, tmp_path: 
         _check_nodes(str(tmp_path))
 
 
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+def test_the_cli_joins_a_running_cluster_and_resumes_a_step_there(
+    ray_cluster: Any, smoke_run: tuple[Path, Any], tmp_path: Path
+) -> None:
+    """``--ray-address``: another process (the CLI) joins this test's cluster and runs the one step
+    missing from a copy of the finished smoke run; it records what the local executor did."""
+    import json
+    import subprocess
+    import sys
+
+    from server.experiment.runner import Ledger
+
+    address = ray_cluster.get_runtime_context().gcs_address
+    out = tmp_path / "joined"
+    shutil.copytree(smoke_run[0], out)
+    missing = "hg_dagger/round_1/seed_0/evaluate"
+    ledger_path = out / "ledger.json"
+    ledger = json.loads(ledger_path.read_text())
+    steps = ledger["steps"]
+    local_result = steps.pop(missing)["result"]
+    ledger_path.write_text(json.dumps(ledger))
+    shutil.rmtree(out / "methods/hg_dagger/round_1/seed_0/evaluation")
+    command = [sys.executable, "-m", "server.cli.main", "experiment", "--profile", "smoke"]
+    command += ["--methods", ",".join(SMOKE_METHODS), "--out", str(out)]
+    command += ["--executor", "ray", "--ray-address", address]
+    done = subprocess.run(command, check=False, capture_output=True, text=True, timeout=800)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    assert f"{missing} ... (ray task)" in done.stdout + done.stderr
+    resumed = Ledger.open(ledger_path).steps
+    assert _normalised(resumed[missing]["result"], out) == _normalised(local_result, smoke_run[0])
+
+
 # ------------------------------------------------------------------ the wall-time model (no Ray)
 
 

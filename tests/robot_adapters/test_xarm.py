@@ -597,3 +597,22 @@ def test_a_failed_reconnect_can_be_retried_once_the_cable_is_back() -> None:
         assert adapter.connected and factory.n_opened == 4
         adapter.command(_action(1.0))
         assert _last_velocity_call(factory.api).args[0][0] == 100.0
+
+
+def test_a_call_that_meets_an_unreported_controller_error_names_it() -> None:
+    """The SDK answers 1 ("uncleared error") to a call made after the controller stopped and
+    before its report thread delivered the error: the fault says which error, as the report would."""
+    adapter, factory = _adapter()
+    with adapter:
+        adapter.reset()
+        api = factory.api
+        api.release_error_warn_changed_callback(adapter._on_error_warn)  # the report never comes
+        api.press_estop_button()
+        with pytest.raises(AdapterFault, match=r"returned code 1: controller error 1\b"):
+            adapter.command(_action(1.0))
+        assert "controller error 1" in str(adapter.fault)
+        api.inject_reply_code("vc_set_cartesian_velocity", 2)  # code 2, no warning set: bare
+        api.release_estop_button()
+        adapter.reset()
+        with pytest.raises(AdapterFault, match=r"returned code 2$"):
+            adapter.command(_action(1.0))
