@@ -50,6 +50,8 @@ from robot_adapters.base import (
 from robot_adapters.safety import GRIPPER_INDEX, SafetyLimits, clamp_command
 from robot_adapters.xarm_config import MODE_CARTESIAN_VELOCITY, MODE_POSITION, XArmConfig
 from robot_adapters.xarm_state import (
+    SDK_UNCLEARED_ERROR,
+    SDK_UNCLEARED_WARNING,
     ControllerSafety,
     describe_code,
     open_api,
@@ -63,9 +65,6 @@ __all__ = ["XArmAdapter", "XArmConfig", "cap_speed_norms", "rpy_to_quat"]
 
 log = logging.getLogger(__name__)
 ZERO_TWIST: Final = [0.0] * 6
-# xArm-Python-SDK return codes (its API code table): an uncleared controller error / warning.
-SDK_UNCLEARED_ERROR: Final = 1
-SDK_UNCLEARED_WARNING: Final = 2
 
 
 def cap_speed_norms(sent: SentCommand) -> SentCommand:
@@ -369,15 +368,18 @@ class XArmAdapter(RobotAdapter):
         code = sdk_code(reply)
         if code == 0:
             return
-        self._fault = f"xArm {what} returned code {code}{self._uncleared_detail(code, what)}"
+        controller = self._uncleared_controller_code(code, what)
+        returned = f"{what} returned code {code}"
+        self._fault = f"xArm controller {controller}; {returned}" if controller else f"xArm {returned}"
         if self.connected and what != "vc_set_cartesian_velocity":
             self._send_twist(ZERO_TWIST)
         raise AdapterFault(self._fault)
 
-    def _uncleared_detail(self, code: int, what: str) -> str:
+    def _uncleared_controller_code(self, code: int, what: str) -> str:
         """For the SDK's codes 1 and 2 ("an uncleared controller error / warning exists"), which
-        error: a call can meet the controller's error before its report thread has delivered it
-        (an e-stop while the loop was sending), and "code 1" alone tells the operator nothing."""
+        one, worded as the report thread words it (``_on_error_warn``): a call can meet the
+        controller's error before that thread delivers it (an e-stop while the loop was
+        sending), and "code 1" alone tells the operator nothing. "" when it cannot be read."""
         if code not in (SDK_UNCLEARED_ERROR, SDK_UNCLEARED_WARNING) or what == "get_err_warn_code":
             return ""
         try:
@@ -388,9 +390,9 @@ class XArmAdapter(RobotAdapter):
         if sdk_code(reply) not in (0, SDK_UNCLEARED_ERROR, SDK_UNCLEARED_WARNING):
             return ""
         if error:
-            return f": controller error {describe_code('error', error)}"
+            return f"error {describe_code('error', error)}"
         if warn:
-            return f": controller warning {describe_code('warn', warn)}"
+            return f"warning {describe_code('warn', warn)}"
         return ""
 
     def _require_api(self) -> Any:

@@ -72,6 +72,11 @@ def describe_code(kind: str, code: int) -> str:
     return f"{code} ({title})"
 
 
+# xArm-Python-SDK return codes (its API code table): an uncleared controller error / warning.
+SDK_UNCLEARED_ERROR: Final = 1
+SDK_UNCLEARED_WARNING: Final = 2
+
+
 def sdk_code(value: Any) -> int:
     """The SDK's status code from a reply (a bare code, or a list whose first entry is one)."""
     code = value[0] if isinstance(value, list | tuple) and value else value

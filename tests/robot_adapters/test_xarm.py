@@ -608,11 +608,11 @@ def test_a_call_that_meets_an_unreported_controller_error_names_it() -> None:
         api = factory.api
         api.release_error_warn_changed_callback(adapter._on_error_warn)  # the report never comes
         api.press_estop_button()
-        with pytest.raises(AdapterFault, match=r"returned code 1: controller error 1\b"):
+        worded_as_the_report = r"^xArm controller error 1\b.*; vc_set_cartesian_velocity returned code 1$"
+        with pytest.raises(AdapterFault, match=worded_as_the_report):
             adapter.command(_action(1.0))
-        assert "controller error 1" in str(adapter.fault)
         api.inject_reply_code("vc_set_cartesian_velocity", 2)  # code 2, no warning set: bare
         api.release_estop_button()
         adapter.reset()
-        with pytest.raises(AdapterFault, match=r"returned code 2$"):
+        with pytest.raises(AdapterFault, match=r"^xArm vc_set_cartesian_velocity returned code 2$"):
             adapter.command(_action(1.0))
