@@ -198,7 +198,10 @@ def test_kill_9_loses_at_most_about_a_second_images_included(tmp_path: Path) -> 
         line = child.stdout.readline()
         assert line.startswith("recording "), line
         path = Path(line.split(" ", 1)[1].strip())
-        time.sleep(3.5)  # three full blocks on disk, a fourth pending
+        # Three blocks on disk, a fourth pending: waited for by what the file holds, not by the
+        # clock, since a loaded machine runs the child's loop below 30 Hz.
+        _wait_for_ticks_on_disk(path, 60, deadline_s=60.0)
+        time.sleep(0.5)
         killed_at_s = time.monotonic()  # the same clock the loop stamps ticks with
         child.send_signal(signal.SIGKILL)
         child.wait(timeout=10)
@@ -215,6 +218,18 @@ def test_kill_9_loses_at_most_about_a_second_images_included(tmp_path: Path) -> 
         assert len(numbers) == episode.n_ticks and np.all(np.diff(numbers) >= 0)
     closed = append_footer(path, EpisodeFooter(0, time.time(), reason="interrupted"))  # recovery
     assert closed.n_ticks == episode.n_ticks and closed.observation["wrist_image"].shape[1:] == (128, 128, 3)
+
+
+def _wait_for_ticks_on_disk(path: Path, n_ticks: int, deadline_s: float) -> None:
+    give_up = time.monotonic() + deadline_s
+    while time.monotonic() < give_up:
+        try:
+            if read_episode(path).n_ticks >= n_ticks:
+                return
+        except (OSError, EpisodeFormatError):  # not created yet, or a block half written
+            pass
+        time.sleep(0.1)
+    raise AssertionError(f"{path} did not hold {n_ticks} ticks within {deadline_s:.0f} s")
 
 
 def _camera_episode(directory: Path, episode_id: str = "cams", n: int = 6) -> Path:
