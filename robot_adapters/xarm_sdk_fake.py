@@ -399,10 +399,15 @@ class FakeXArmAPI:
     # ------------------------------------------------------------------ test controls
 
     @_locked
-    def raise_error(self, code: int) -> None:
-        """The controller reports error ``code``: it stops (state 4) and the callback fires."""
+    def raise_error(self, code: int) -> float:
+        """The controller reports error ``code``: it stops (state 4) and the callback fires.
+
+        Returns the fake's clock when the error took effect: a call recorded before it may carry
+        a time after a clock read taken just before this call, as the loop runs on its own thread.
+        """
         self._advance()
         self._stop_with_error(code)
+        return self.clock()
 
     @_locked
     def raise_warn(self, code: int) -> None:

@@ -182,14 +182,15 @@ def test_a_controller_error_holds_says_why_and_ends_the_episode(
     xarm = make_station()
     assert xarm.start("ep-error").status_code == 200
     xarm.run_ticks(10)
-    t_error = xarm.api.clock()
-    xarm.api.raise_error(22)  # from the report thread: a self-collision
+    t_error = xarm.api.raise_error(22)  # from the report thread: a self-collision
+    position = xarm.api.position_mm  # the controller stopped the arm here
     state = xarm.wait(lambda s: s["episode_state"] == "idle")
     assert "xArm controller error 22 (Self-Collision Error)" in state["hold_reason"] and state["holding"]
     episode = xarm.episode("ep-error")
     assert episode.footer is not None and episode.footer.reason == "adapter_fault"
-    assert not _moving(_twists(xarm.api.calls, after_s=t_error))  # nothing but zero velocities since
-    position = xarm.api.position_mm
+    # The report reaches the adapter just after the controller stops, so one command already under
+    # way may still be sent (the controller refuses it); after that, only zero velocities.
+    assert len(_moving(_twists(xarm.api.calls, after_s=t_error))) <= 1
     time.sleep(0.3)
     np.testing.assert_array_equal(xarm.api.position_mm, position)
     # The next episode's reset clears the error and the arm moves again.
