@@ -33,6 +33,7 @@ from server.analysis.results import (
     responsiveness_by_method,
     success_table,
 )
+from server.analysis.success_bf import SuccessComparison, compare_success
 from server.analysis.training_curves import loss_section
 from server.core.episode_format import Episode
 
@@ -212,6 +213,27 @@ def _bf_table(comparisons: list[Comparison]) -> list[str]:
     return lines
 
 
+def _success_bf_table(comparisons: list[SuccessComparison]) -> list[str]:
+    if not comparisons:
+        return []
+    lines = [
+        "### Success: Bayes factors between methods",
+        "",
+        "Per round: independent-binomial BF10 (Gunel-Dickey, uniform priors) on the rollouts'",
+        "successes; all rounds: RM-ANOVA JZS BF10 on the 0/1 outcomes, method and round fixed,",
+        "evaluation start (or task, pooled) random (`server/analysis/success_bf.py`).",
+        "",
+        "| A | B | round | A: successes | B: successes | BF10 | test | reading |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for c in comparisons:
+        round_ = "all" if c.round is None else str(c.round)
+        a, b = f"{c.successes_a}/{c.rollouts_a}", f"{c.successes_b}/{c.rollouts_b}"
+        row = [c.method_a, c.method_b, round_, a, b, _fmt(c.bf10), c.test, c.interpretation]
+        lines.append("| " + " | ".join(row) + " |")
+    return [*lines, ""]
+
+
 def _task_section(
     results: ExperimentResults, task: str, out_dir: Path, plt: Any, block: str, reference: str | None
 ) -> list[str]:
@@ -243,6 +265,7 @@ def _task_section(
         "interventions that never get there count as slower than all others.",
         "",
     ]
+    lines += _success_bf_table(compare_success(results, reference))
     alpha = alpha_by_method(results)
     times = collection_summary(results, "collection_time_s")
     lines += [
@@ -268,18 +291,22 @@ def _task_section(
 def _pooled_section(results: ExperimentResults, reference: str | None) -> list[str]:
     """With episodes of several tasks: the methods compared over all of them, task the random
     effect (the paper's "Experts" column), beside the per-task tables."""
-    tasks = [t for t in results.tasks() if any(e.task == t for e in results.collections())]
-    if len(tasks) < 2:
+    collected = [t for t in results.tasks() if any(e.task == t for e in results.collections())]
+    evaluated = [t for t in results.tasks() if any(e.task == t for e in results.evaluations())]
+    if max(len(collected), len(evaluated)) < 2:
         return []
-    return [
-        "## All tasks pooled (task as the random effect)",
-        "",
-        f"Collection episodes of {', '.join(f'`{t}`' for t in tasks)}: `y ~ method + round + task`",
-        "against `y ~ round + task`, task random (the paper's analysis of the expert data).",
-        "",
-        *_bf_table(compare(results, "task", _reference(results, reference))),
-        "",
-    ]
+    lines = ["## All tasks pooled (task as the random effect)", ""]
+    if len(collected) >= 2:
+        lines += [
+            f"Collection episodes of {', '.join(f'`{t}`' for t in collected)}: `y ~ method + round + task`",
+            "against `y ~ round + task`, task random (the paper's analysis of the expert data).",
+            "",
+            *_bf_table(compare(results, "task", _reference(results, reference))),
+            "",
+        ]
+    if len(evaluated) >= 2:
+        lines += _success_bf_table(compare_success(results, reference))
+    return lines
 
 
 def _reference(results: ExperimentResults, reference: str | None) -> str | None:
