@@ -33,7 +33,7 @@ from server.analysis.results import (
     responsiveness_by_method,
     success_table,
 )
-from server.analysis.success_bf import SuccessComparison, compare_success
+from server.analysis.success_bf import compare_success, partial_progress
 from server.analysis.training_curves import loss_section
 from server.core.episode_format import Episode
 
@@ -213,7 +213,9 @@ def _bf_table(comparisons: list[Comparison]) -> list[str]:
     return lines
 
 
-def _success_bf_table(comparisons: list[SuccessComparison]) -> list[str]:
+def _success_bf_table(results: ExperimentResults, reference: str | None) -> list[str]:
+    outcomes = ["success", *(["subtask>=1"] if partial_progress(results) else [])]
+    comparisons = [c for outcome in outcomes for c in compare_success(results, reference, outcome)]
     if not comparisons:
         return []
     lines = [
@@ -221,15 +223,16 @@ def _success_bf_table(comparisons: list[SuccessComparison]) -> list[str]:
         "",
         "Per round: independent-binomial BF10 (Gunel-Dickey, uniform priors) on the rollouts'",
         "successes; all rounds: RM-ANOVA JZS BF10 on the 0/1 outcomes, method and round fixed,",
-        "evaluation start (or task, pooled) random (`server/analysis/success_bf.py`).",
+        "evaluation start (or task, pooled) random (`server/analysis/success_bf.py`). `subtask>=1`:",
+        "the rollout reached the first sub-task (given where some rollouts did without succeeding).",
         "",
-        "| A | B | round | A: successes | B: successes | BF10 | test | reading |",
-        "|---|---|---|---|---|---|---|---|",
+        "| outcome | A | B | round | A: reached | B: reached | BF10 | test | reading |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for c in comparisons:
         round_ = "all" if c.round is None else str(c.round)
         a, b = f"{c.successes_a}/{c.rollouts_a}", f"{c.successes_b}/{c.rollouts_b}"
-        row = [c.method_a, c.method_b, round_, a, b, _fmt(c.bf10), c.test, c.interpretation]
+        row = [c.outcome, c.method_a, c.method_b, round_, a, b, _fmt(c.bf10), c.test, c.interpretation]
         lines.append("| " + " | ".join(row) + " |")
     return [*lines, ""]
 
@@ -265,7 +268,7 @@ def _task_section(
         "interventions that never get there count as slower than all others.",
         "",
     ]
-    lines += _success_bf_table(compare_success(results, reference))
+    lines += _success_bf_table(results, reference)
     alpha = alpha_by_method(results)
     times = collection_summary(results, "collection_time_s")
     lines += [
@@ -305,7 +308,7 @@ def _pooled_section(results: ExperimentResults, reference: str | None) -> list[s
             "",
         ]
     if len(evaluated) >= 2:
-        lines += _success_bf_table(compare_success(results, reference))
+        lines += _success_bf_table(results, reference)
     return lines
 
 

@@ -14,13 +14,16 @@ simulated study states every effect with one, whichever way it goes, so success 
   Treating a binary outcome as Gaussian is what anovaBF does with it (the paper's "task success
   during data collection", BF = 0.63); the binomial BFs do not assume it.
 
-Round 0 (the base policy, shared by every lineage) is not compared.
+Round 0 (the base policy, shared by every lineage) is not compared. Where rollouts reach a
+sub-task without the whole task (cupboard stowing's cpu runs never succeed), the same two BFs are
+given for "reached sub-task 1 or more" (``outcome="subtask>=1"``), so a floor on success does not
+hide a difference in progress.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
 from scipy import special
@@ -31,8 +34,14 @@ from server.analysis.episode_metrics import EpisodeMetrics
 from server.analysis.exceptions import AnalysisError
 from server.analysis.results import ExperimentResults, method_order
 
+OUTCOMES: dict[str, Callable[[EpisodeMetrics], bool]] = {
+    "success": lambda e: bool(e.success),
+    "subtask>=1": lambda e: bool(e.success) or (e.highest_subtask or 0) >= 1,
+}
+
 
 class SuccessComparison(NamedTuple):
+    outcome: str  # a key of OUTCOMES
     method_a: str
     method_b: str
     round: int | None  # None: all fine-tuned rounds together
@@ -59,12 +68,15 @@ def binomial_bf10(successes_a: int, n_a: int, successes_b: int, n_b: int) -> flo
     return math.exp(log_bf)
 
 
-def _count(rollouts: Sequence[EpisodeMetrics]) -> tuple[int, int]:
-    return sum(bool(e.success) for e in rollouts), len(rollouts)
+def _count(rollouts: Sequence[EpisodeMetrics], reached: Reached) -> tuple[int, int]:
+    return sum(reached(e) for e in rollouts), len(rollouts)
 
 
-def _anova(rollouts: Sequence[EpisodeMetrics], pooled: bool) -> float:
-    y = [float(bool(e.success)) for e in rollouts]
+Reached = Callable[[EpisodeMetrics], bool]
+
+
+def _anova(rollouts: Sequence[EpisodeMetrics], reached: Reached, pooled: bool) -> float:
+    y = [float(reached(e)) for e in rollouts]
     block = [e.task if pooled else f"{e.task}:{e.seed}" for e in rollouts]
     try:
         return rm_anova_jzs_bf10(y, [e.method for e in rollouts], [e.round for e in rollouts], block)
@@ -72,9 +84,21 @@ def _anova(rollouts: Sequence[EpisodeMetrics], pooled: bool) -> float:
         return math.nan
 
 
-def compare_success(results: ExperimentResults, reference: str | None = None) -> list[SuccessComparison]:
+def partial_progress(results: ExperimentResults) -> bool:
+    """Whether some fine-tuned rollout reached a sub-task without succeeding."""
+    tuned = (e for e in results.evaluations() if (e.round or 0) >= 1)
+    return any(not e.success and (e.highest_subtask or 0) >= 1 for e in tuned)
+
+
+def compare_success(
+    results: ExperimentResults, reference: str | None = None, outcome: str = "success"
+) -> list[SuccessComparison]:
     """``reference`` (default: BlenDAgger when evaluated, else the first method) against every
-    other method: one row per fine-tuned round both have, then one over all of them."""
+    other method on ``outcome`` (a key of ``OUTCOMES``): one row per fine-tuned round both have,
+    then one over all of them."""
+    if outcome not in OUTCOMES:
+        raise AnalysisError(f"unknown outcome {outcome!r}; valid: {', '.join(OUTCOMES)}")
+    reached = OUTCOMES[outcome]
     rollouts = [e for e in results.evaluations() if (e.round or 0) >= 1]
     methods = sorted({e.method for e in rollouts}, key=method_order)
     if len(methods) < 2:
@@ -89,11 +113,12 @@ def compare_success(results: ExperimentResults, reference: str | None = None) ->
         pair = [e for e in pair if e.round in rounds]
         for round_ in [*rounds, None]:
             cell = [e for e in pair if round_ is None or e.round == round_]
-            k_a, n_a = _count([e for e in cell if e.method == base])
-            k_b, n_b = _count([e for e in cell if e.method == other])
+            k_a, n_a = _count([e for e in cell if e.method == base], reached)
+            k_b, n_b = _count([e for e in cell if e.method == other], reached)
             if round_ is None:
-                bf, test = _anova(cell, pooled), "rm-anova"
+                bf, test = _anova(cell, reached, pooled), "rm-anova"
             else:
                 bf, test = binomial_bf10(k_a, n_a, k_b, n_b), "binomial"
-            out.append(SuccessComparison(base, other, round_, k_a, n_a, k_b, n_b, bf, test, interpret(bf)))
+            row = (outcome, base, other, round_, k_a, n_a, k_b, n_b, bf, test, interpret(bf))
+            out.append(SuccessComparison(*row))
     return out

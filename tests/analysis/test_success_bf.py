@@ -4,6 +4,7 @@ invariants, and the rows ``compare_success`` builds from evaluation rollouts (an
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -102,5 +103,28 @@ def test_the_report_has_a_success_table_per_task_and_pooled(tmp_path: Path) -> N
     results = ExperimentResults(tuple(_results("lift") + _results("door")))
     report = render_report(results, tmp_path).read_text()
     assert report.count("### Success: Bayes factors between methods") == 3  # two tasks, pooled
-    assert "| blendagger | hg_dagger | 2 | 10/10 | 2/10 |" in report
-    assert "| blendagger | hg_dagger | all | 38/40 | 10/40 |" in report
+    assert "| success | blendagger | hg_dagger | 2 | 10/10 | 2/10 |" in report
+    assert "| success | blendagger | hg_dagger | all | 38/40 | 10/40 |" in report
+    assert "subtask>=1 |" not in report  # every rollout that reached sub-task 1 succeeded
+
+
+def test_progress_without_success_gets_its_own_rows(tmp_path: Path) -> None:
+    """A floor on success: no checkpoint succeeds, but BlenDAgger's reach the first sub-task."""
+    episodes = []
+    for round_ in (1, 2):
+        for s in range(10):
+            for method, reached in (("blendagger", s < 8), ("hg_dagger", s < 2)):
+                rollout = _rollout(method, round_, s, False)
+                episodes.append(replace(rollout, highest_subtask=int(reached)))
+    results = ExperimentResults(tuple(episodes))
+    success = compare_success(results)
+    assert [r.successes_a + r.successes_b for r in success] == [0, 0, 0] and math.isnan(success[-1].bf10)
+    progress = compare_success(results, outcome="subtask>=1")
+    assert [(r.outcome, r.successes_a, r.successes_b) for r in progress] == [("subtask>=1", 8, 2)] * 2 + [
+        ("subtask>=1", 16, 4)
+    ]
+    assert progress[0].bf10 == pytest.approx(binomial_bf10(8, 10, 2, 10)) and progress[-1].bf10 > 3
+    report = render_report(results, tmp_path).read_text()
+    assert "| subtask>=1 | blendagger | hg_dagger | all | 16/20 | 4/20 |" in report
+    with pytest.raises(AnalysisError, match="unknown outcome"):
+        compare_success(results, outcome="subtask>=2")

@@ -1,10 +1,12 @@
 """The experiment's step graph (no Ray) and the Ray executor on a local cluster.
 
-The Ray part compares the session's local ``smoke`` run (``conftest.py``) with one on a local Ray
-cluster (2 CPUs) whose run is killed in the middle of a fine-tuning step and then resumed. The
-resumed Ray run must record what the local one records, for the same seeds: every step's
-results with the run's folder, episode ids (random suffixes) and checkpoint ids (a random
-suffix) normalised away, and the same checkpoint weights.
+The Ray part compares the session's local ``smoke`` run (``conftest.py``, both methods) with one
+on a local Ray cluster (2 CPUs) of the HG-DAgger lineage alone (``RAY_METHODS``: every kind of
+step, a third fewer Ray tasks, each a fresh worker process), killed in the middle of its
+fine-tuning step and then resumed. Every step of the resumed Ray run must record what the same
+step of the local run records, for the same seeds: results with the run's folder, episode ids
+(random suffixes) and checkpoint ids (a random suffix) normalised away, and the same checkpoint
+weights. That the steps of one lineage do not depend on another's is part of what is checked.
 """
 
 from __future__ import annotations
@@ -104,6 +106,7 @@ def test_bad_graphs_and_devices_are_refused() -> None:
 # ------------------------------------------------------------------ Ray, local cluster
 
 KILLED = "hg_dagger/round_1/seed_0/fine_tune"
+RAY_METHODS = ("hg_dagger",)
 
 
 @pytest.fixture(scope="module")
@@ -140,7 +143,7 @@ def runs(
     from server.experiment.ray_executor import RayExecutor
     from server.experiment.runner import ExperimentError, ExperimentRunner, Ledger
 
-    config = profile("smoke", "lift", SMOKE_METHODS)
+    config = profile("smoke", "lift", RAY_METHODS)
     local = smoke_run[0]  # the session's local run (tests/experiment/conftest.py)
     out = tmp_path_factory.mktemp("ray")
     with pytest.raises(ExperimentError, match=KILLED):
@@ -176,8 +179,9 @@ def _results(out: Path) -> dict[str, Any]:
 @pytest.mark.timeout(3600)  # two smoke runs and a resume; the fixture's time counts here
 def test_ray_records_the_local_executors_results(runs: dict[str, Any]) -> None:
     local, remote = _results(runs["local"]), _results(runs["ray"])
-    assert local.keys() == remote.keys() == {s.key for s in graph(profile("smoke", "lift"))}
-    for key in local:
+    ray_steps = {s.key for s in graph(profile("smoke", "lift", RAY_METHODS))}
+    assert remote.keys() == ray_steps and ray_steps < local.keys()
+    for key in remote:
         assert remote[key] == local[key], key
     collected = remote["hg_dagger/round_1/collect"]["episodes"]
     assert [e["seed"] for e in collected] == [100_000 + 1_000 + i for i in range(2)]
@@ -188,10 +192,12 @@ def test_ray_records_the_local_executors_results(runs: dict[str, Any]) -> None:
 def test_ray_checkpoints_have_the_local_weights(runs: dict[str, Any]) -> None:
     import torch
 
-    for checkpoint in sorted(runs["local"].glob("**/checkpoint/weights.pt")):
-        relative = checkpoint.relative_to(runs["local"])
-        ours = torch.load(runs["ray"] / relative, weights_only=True)
-        theirs = torch.load(checkpoint, weights_only=True)
+    checkpoints = sorted(runs["ray"].glob("**/checkpoint/weights.pt"))
+    assert len(checkpoints) == 2  # base, hg_dagger round 1
+    for checkpoint in checkpoints:
+        relative = checkpoint.relative_to(runs["ray"])
+        ours = torch.load(checkpoint, weights_only=True)
+        theirs = torch.load(runs["local"] / relative, weights_only=True)
         assert ours.keys() == theirs.keys() and ours, relative
         for name, tensor in theirs.items():
             assert torch.equal(ours[name], tensor), f"{relative}: {name}"
