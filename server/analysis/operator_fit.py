@@ -48,6 +48,7 @@ from server.analysis.interventions import (
     segment_interventions,
 )
 from server.analysis.responsiveness import matching_ticks, median_responsiveness, response_latencies
+from server.core import episode_metadata as meta
 from server.core.episode_format import Episode
 from server.core.episode_reader import iter_episodes
 
@@ -265,6 +266,12 @@ def fit_operator(episodes: Iterable[Episode], config: FitConfig | None = None) -
     (rate,) = rates
     dt = 1.0 / rate
     notes: list[str] = []
+    people = {participant_of(e) for e in used} - {NO_PARTICIPANT}
+    if len(people) > 1:
+        notes.append(
+            f"{len(people)} participants pooled: each estimate mixes their parameters "
+            "(weighted by their episodes); fit them one by one (--per-participant)"
+        )
     gated = [_Onsets(e) for e in used if e.header.mode in GATED_MODES]
     blended = [_Onsets(e) for e in used if e.header.mode not in GATED_MODES]
     everything = gated + blended
@@ -297,8 +304,36 @@ def fit_operator(episodes: Iterable[Episode], config: FitConfig | None = None) -
     )
 
 
+NO_PARTICIPANT: Final = "(no participant)"
+
+
+def participant_of(episode: Episode) -> str:
+    return meta.read_str(episode.header.metadata, meta.PARTICIPANT) or NO_PARTICIPANT
+
+
+def fit_per_participant(
+    episodes: Iterable[Episode], config: FitConfig | None = None
+) -> dict[str, OperatorFit]:
+    """:func:`fit_operator` for each participant (episode metadata ``participant``) on their own
+    episodes: people differ (delay, deflection), so a pooled fit describes nobody. Episodes
+    without a participant form one group, ``NO_PARTICIPANT``; people without human input are
+    left out."""
+    grouped: dict[str, list[Episode]] = {}
+    for episode in _episodes_with_input(episodes):
+        grouped.setdefault(participant_of(episode), []).append(episode)
+    if not grouped:
+        raise AnalysisError("no episode with recorded human input (human_action is zero everywhere)")
+    return {person: fit_operator(grouped[person], config) for person in sorted(grouped)}
+
+
 def fit_folder(directory: Path, config: FitConfig | None = None) -> OperatorFit:
     """:func:`fit_operator` over every episode under ``directory`` (searched recursively)."""
     if not directory.is_dir():
         raise AnalysisError(f"not a folder of episodes: {directory}")
     return fit_operator(iter_episodes(directory, images=False), config)
+
+
+def fit_folder_per_participant(directory: Path, config: FitConfig | None = None) -> dict[str, OperatorFit]:
+    if not directory.is_dir():
+        raise AnalysisError(f"not a folder of episodes: {directory}")
+    return fit_per_participant(iter_episodes(directory, images=False), config)

@@ -29,6 +29,9 @@ class OperatorFitCommand:
     """folder of episodes (searched recursively)"""
     json_out: Annotated[Path | None, tyro.conf.arg(name="json")] = None
     """also write the fit as JSON to this file"""
+    per_participant: bool = False
+    """fit each participant (episode metadata) on their own episodes; the JSON maps participant
+    to fit"""
     fit: Annotated[FitConfig, tyro.conf.arg(name="")] = field(default_factory=FitConfig)
     """the estimator's settings"""
 
@@ -66,17 +69,24 @@ def format_fit(fit: OperatorFit) -> str:
 
 def operator_fit_main(argv: Sequence[str]) -> int:
     from server.analysis.exceptions import AnalysisError
-    from server.analysis.operator_fit import fit_folder
+    from server.analysis.operator_fit import fit_folder, fit_folder_per_participant
 
     command = parse(OperatorFitCommand, argv, "blendagger operator-fit")
+    payload: dict[str, object]
     try:
-        fit = fit_folder(command.episodes, command.fit)
+        if command.per_participant:
+            fits = fit_folder_per_participant(command.episodes, command.fit)
+            print("\n\n".join(f"participant {person}\n{format_fit(fit)}" for person, fit in fits.items()))
+            payload = {person: fit.to_json() for person, fit in fits.items()}
+        else:
+            fit = fit_folder(command.episodes, command.fit)
+            print(format_fit(fit))
+            payload = fit.to_json()
     except AnalysisError as exc:
         print(f"operator-fit: {exc}", file=sys.stderr)
         return 2
-    print(format_fit(fit))
     if command.json_out is not None:
         command.json_out.parent.mkdir(parents=True, exist_ok=True)
-        command.json_out.write_text(json.dumps(fit.to_json(), indent=2) + "\n")
+        command.json_out.write_text(json.dumps(payload, indent=2) + "\n")
         print(f"written: {command.json_out}")
     return 0

@@ -71,3 +71,33 @@ def test_gated_episodes_alone_leave_the_delay_unidentified(tmp_path: Path) -> No
     assert fit.reaction_delay_s is None
     assert any("not identifiable" in note for note in fit.notes)
     assert np.isfinite(fit.noise_coefficient or np.nan)
+
+
+def test_each_participant_is_fitted_on_their_own_episodes(episodes: Path, tmp_path: Path) -> None:
+    """Two people in one folder: the pooled fit says it mixes them; ``--per-participant`` recovers
+    each one's delay and lag."""
+    import dataclasses
+    import json
+    import shutil
+
+    slow = dataclasses.replace(
+        TRUTH,
+        participant_id="synthetic-1",
+        motor=dataclasses.replace(TRUTH.motor, reaction_delay_s=0.4, lag_time_constant_s=0.15),
+    )
+    folder = tmp_path / "two-people"
+    shutil.copytree(episodes, folder)
+    for mode in ("hg_dagger", "blendagger"):
+        for seed in range(2):
+            record_fake_episode(slow, mode, seed, folder)
+    pooled = fit_folder(folder)
+    assert any("2 participants pooled" in note for note in pooled.notes)
+    out = tmp_path / "fits.json"
+    assert main(["operator-fit", "--episodes", str(folder), "--per-participant", "--json", str(out)]) == 0
+    fits = json.loads(out.read_text())
+    assert sorted(fits) == ["synthetic-0", "synthetic-1"]
+    for person in (TRUTH, slow):
+        fit = fits[person.participant_id]
+        assert fit["n_episodes"] == 4 and not any("pooled" in note for note in fit["notes"])
+        assert abs(fit["reaction_delay_s"] - person.motor.reaction_delay_s) <= 0.1
+        assert fit["lag_time_constant_s"] == pytest.approx(person.motor.lag_time_constant_s, rel=0.3)
