@@ -51,6 +51,7 @@ API_KEY = "visual-worker-key-0123456789abcdef"
 CAMERA_KEYS = ("external_image", "wrist_image")
 N_DEMOS = 3
 LIMIT_S = 0.1  # the station file's default: three periods at 30 Hz
+MIN_POLICY_TICKS = 30  # more than the primed chunk's 16 actions: chunks arrived in real time
 
 
 def _free_port() -> int:
@@ -130,6 +131,16 @@ def _wait_http(url: str, timeout_s: float, process: subprocess.Popen[bytes]) -> 
         except OSError:
             time.sleep(0.25)
     raise AssertionError(f"{url} did not answer within {timeout_s} s")
+
+
+def _metric(base: str, name: str) -> float:
+    """One unlabelled sample of the server's ``/metrics`` (0 before it is first counted)."""
+    with urllib.request.urlopen(f"{base}/metrics", timeout=30.0) as reply:
+        text = reply.read().decode()
+    for line in text.splitlines():
+        if line.startswith(name + " "):
+            return float(line.split()[1])
+    return 0.0
 
 
 def _rest(base: str, method: str, path: str, body: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -216,10 +227,14 @@ def test_serve_xarm_fake_with_a_visual_worker_records_frames_the_policy_used(
 
     started = _rest(base, "POST", "/api/station/episode/start", {"episode_id": "visual-1"})
     assert started["episode_id"] == "visual-1"
-    deadline = time.monotonic() + 60.0
+    # Wait for ticks the policy drove, not for wall time: on a loaded CPU a chunk can arrive after
+    # its whole horizon (16 ticks, 533 ms) and the robot holds (a correct, recorded hold), so a
+    # fixed episode length measured this machine's speed rather than whether frames reached it.
+    deadline = time.monotonic() + 90.0
     while True:
         state = _rest(base, "GET", "/api/station")
-        if state["episode_tick"] >= 90 or time.monotonic() > deadline:
+        driven = state["episode_tick"] - _metric(base, "blendagger_ticks_without_policy_action_total")
+        if (state["episode_tick"] >= 90 and driven >= MIN_POLICY_TICKS) or time.monotonic() > deadline:
             break
         time.sleep(0.1)
     summary = _rest(base, "POST", "/api/station/episode/stop", {})
@@ -240,6 +255,14 @@ def test_serve_xarm_fake_with_a_visual_worker_records_frames_the_policy_used(
     # The policy received the frames: every chunk came from the image checkpoint.
     used = episode.columns["policy_available"].astype(bool)
     print(f"ticks {episode.n_ticks}, with a policy action {used.sum()}, frame ages max {ages.max():.3f} s")
-    assert used.sum() >= 30, f"only {used.sum()} of {episode.n_ticks} ticks had a policy action"
+    assert episode.footer is not None
+    latency = _metric(base, "blendagger_policy_latency_seconds_sum") / max(
+        1.0, _metric(base, "blendagger_policy_latency_seconds_count")
+    )
+    assert used.sum() >= MIN_POLICY_TICKS, (
+        f"only {used.sum()} of {episode.n_ticks} ticks had a policy action; holds: "
+        f"{episode.footer.metadata['hold_reasons']}, mean inference latency {latency:.3f} s; worker log: "
+        + (tmp_path / "worker.log").read_text(errors="replace")[-2000:]
+    )
     assert episode.header.metadata["checkpoint_id"] == checkpoint_id
     assert episode.footer is not None and episode.footer.metadata["checkpoint_ids"] == [checkpoint_id]
