@@ -12,10 +12,11 @@ executed with a speed that scales with the distance still to go: Flash & Hogan (
 coordination of arm movements", J. Neurosci. 5(7); Fitts (1954), J. Exp. Psychol. 47.
 
 Planners: :class:`LiftIntent` (MuJoCo Lift: line up beside-above the cube, over it, descend,
-close, lift), :class:`FakeReachIntent` (the fake adapter's reach-and-close task) and, for tasks
-without a planner of their own yet (pick_place_can, door, cupboard_stowing),
-:class:`ExpertIntent`, which follows the scripted expert's plan: that one *is* the demos'
-expert, and says so in ``name``. :func:`make_intent` picks by task.
+close, lift), :class:`FakeReachIntent` (the fake adapter's reach-and-close task),
+:mod:`~robot_adapters.operator_model.task_intents`' ``PickPlaceIntent`` and ``DoorIntent``
+and, for the task without a planner of its own yet (cupboard_stowing), :class:`ExpertIntent`,
+which follows the scripted expert's plan: that one *is* the demos' expert, and says so in
+``name``. :func:`make_intent` picks by task.
 """
 
 from __future__ import annotations
@@ -187,6 +188,12 @@ def make_intent(adapter: Any, params: IntentParams, control_rate_hz: float = 30.
     task = getattr(getattr(adapter, "task", None), "name", None)
     if task == "lift":
         return LiftIntent(adapter, params, control_rate_hz)
+    from robot_adapters.operator_model.task_intents import DoorIntent, PickPlaceIntent
+
+    if task == "pick_place_can":
+        return PickPlaceIntent(adapter, params, control_rate_hz)
+    if task == "door":
+        return DoorIntent(adapter, params, control_rate_hz)
     from robot_adapters.expert_registry import make_expert
 
     return ExpertIntent(make_expert(adapter))
