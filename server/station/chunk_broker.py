@@ -316,7 +316,15 @@ class ChunkBroker(Policy):
             return f"policy unavailable: {self._last_error}"
         if chunk is None:
             return "waiting for the first policy chunk"
-        return "policy chunk exhausted (inference too slow)"
+        reason = "policy chunk exhausted (inference too slow)"
+        if self.n_late_chunks:  # the figures after the second colon (the footer keeps the first two)
+            lasts_s = self._spec.horizon * self.period_s
+            reason += (
+                f": late chunks dropped: each arrived after its horizon, the last reply took "
+                f"{self.last_reply_latency_s:.2f} s, a chunk lasts {lasts_s:.2f} s "
+                f"({self.n_late_chunks} dropped)"
+            )
+        return reason
 
     def _accept(self, reply: _Reply) -> None:
         if reply.chunk is None:

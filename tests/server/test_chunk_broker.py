@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import time
 
 import numpy as np
@@ -70,6 +71,29 @@ def test_asynchronous_latency_compensation_skips_past_actions() -> None:
     assert firsts and min(firsts) >= 1
     assert max(indices) < 16
     assert broker.lead_ticks >= 3
+
+
+def test_a_policy_slower_than_its_chunk_holds_and_says_by_how_much() -> None:
+    """0.3 s inference, 6-action chunks (0.2 s at 30 Hz): every chunk after the primed one
+    arrives after its horizon, is dropped, and the hold reason gives the figures."""
+    policy = ScriptedPolicy(latency_s=0.3, horizon=6, n_action_steps=3)
+    broker = ChunkBroker(policy, BrokerConfig(initial_latency_s=0.05), PERIOD_S)
+    broker.start()
+    try:
+        broker.reset()
+        assert broker.prime(0, obs(0))
+        start, steps = time.monotonic(), []
+        for t in range(1, 45):
+            time.sleep(max(0.0, start + t * PERIOD_S - time.monotonic()))
+            steps.append(broker.step(t, obs(t)))
+    finally:
+        broker.close()
+    assert all(s.action is not None for s in steps[:5]) and not any(s.available for s in steps[6:])
+    assert broker.n_late_chunks >= 1
+    reason = steps[-1].hold_reason
+    assert reason.startswith("policy chunk exhausted (inference too slow): late chunks dropped: ")
+    took = re.search(r"the last reply took (\d+\.\d+) s, a chunk lasts 0\.20 s", reason)
+    assert took is not None and float(took.group(1)) >= 0.29, reason
 
 
 def test_invalid_chunk_is_a_failure() -> None:
