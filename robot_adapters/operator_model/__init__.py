@@ -1,11 +1,12 @@
 """Operator model v2: a simulated person at the SpaceMouse, built from the human-operator literature.
 
 Parts (one module each, sources in their docstrings and ``docs/operator-model.md``): ``intent``
-(the person's own plan), ``motor`` (delay, intermittent corrections, preferred deflection,
-leakage, signal-dependent noise, neuromuscular lag), ``adaptation`` (push harder while the robot
-lags), ``decision`` (intervene and let go, one rule for every method), ``population`` (seeded
-expert and novice groups), ``simulated_person`` (the parts put together) and ``synthetic``
-(episodes of a known person on the fake robot, for checking ``operator-fit``).
+and ``task_intents`` (the person's own plan; ``planners`` picks one per task), ``motor`` (delay,
+intermittent corrections, preferred deflection, leakage, signal-dependent noise, neuromuscular
+lag), ``adaptation`` (push harder while the robot lags), ``decision`` (intervene and let go, one
+rule for every method), ``population`` (seeded expert and novice groups), ``simulated_person``
+(the parts put together) and ``synthetic`` (episodes of a known person on the fake robot, for
+checking ``operator-fit``).
 """
 
 from robot_adapters.operator_model.adaptation import Adaptation, following
@@ -16,7 +17,6 @@ from robot_adapters.operator_model.intent import (
     Intent,
     IntentSource,
     LiftIntent,
-    make_intent,
 )
 from robot_adapters.operator_model.motor import GROUPS, MotorModel, dominant_groups, leakage_matrix
 from robot_adapters.operator_model.person import (
@@ -27,6 +27,7 @@ from robot_adapters.operator_model.person import (
     OperatorModelError,
     PersonParams,
 )
+from robot_adapters.operator_model.planners import make_intent
 from robot_adapters.operator_model.population import (
     GROUP_SPECS,
     GroupSpec,

@@ -16,7 +16,7 @@ close, lift), :class:`FakeReachIntent` (the fake adapter's reach-and-close task)
 :mod:`~robot_adapters.operator_model.task_intents`' ``PickPlaceIntent`` and ``DoorIntent``
 and, for the task without a planner of its own yet (cupboard_stowing), :class:`ExpertIntent`,
 which follows the scripted expert's plan: that one *is* the demos' expert, and says so in
-``name``. :func:`make_intent` picks by task.
+``name``. :func:`~robot_adapters.operator_model.planners.make_intent` picks by task.
 """
 
 from __future__ import annotations
@@ -177,23 +177,3 @@ class ExpertIntent:
         gain = float(self.expert.gains.position_per_m)
         waypoint = position + action[:3] / gain
         return Intent(action[:6].copy(), float(action[6]), position, waypoint, int(self.expert.phase), 0.015)
-
-
-def make_intent(adapter: Any, params: IntentParams, control_rate_hz: float = 30.0) -> IntentSource:
-    """The person's planner for the adapter's task (a connected adapter)."""
-    from robot_adapters.fake import FakeAdapter
-
-    if isinstance(adapter, FakeAdapter):
-        return FakeReachIntent(adapter, params)
-    task = getattr(getattr(adapter, "task", None), "name", None)
-    if task == "lift":
-        return LiftIntent(adapter, params, control_rate_hz)
-    from robot_adapters.operator_model.task_intents import DoorIntent, PickPlaceIntent
-
-    if task == "pick_place_can":
-        return PickPlaceIntent(adapter, params, control_rate_hz)
-    if task == "door":
-        return DoorIntent(adapter, params, control_rate_hz)
-    from robot_adapters.expert_registry import make_expert
-
-    return ExpertIntent(make_expert(adapter))
