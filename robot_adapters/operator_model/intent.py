@@ -65,6 +65,18 @@ def toward(position: Array, waypoint: Array, gain_per_m: float) -> Array:
     return capped((np.asarray(waypoint) - position) * gain_per_m)
 
 
+def robosuite_hand(env: Any) -> tuple[Array, Array, float]:
+    """(end-effector position (3,), rotation (3, 3), finger opening [m]) of a robosuite env's
+    first robot; call with the adapter's lock held."""
+    data = env.sim.data
+    robot = env.robots[0]
+    site = robot.eef_site_id["right"]
+    position = np.array(data.site_xpos[site], dtype=np.float64)
+    rotation = np.array(data.site_xmat[site], dtype=np.float64).reshape(3, 3)
+    width = float(sum(abs(q) for q in data.qpos[robot._ref_gripper_joint_pos_indexes["right"]]))
+    return position, rotation, width
+
+
 class FakeReachIntent:
     """The fake adapter's task (reach a goal point, close): line up beside-above, reach, close."""
 
@@ -115,15 +127,10 @@ class LiftIntent:
         env = self.adapter.env
         with self.adapter.lock:
             data = env.sim.data
-            site = env.robots[0].eef_site_id["right"]
-            position = np.array(data.site_xpos[site], dtype=np.float64)
-            rotation = np.array(data.site_xmat[site], dtype=np.float64).reshape(3, 3)
+            position, rotation, width = robosuite_hand(env)
             cube = np.array(data.body_xpos[env.cube_body_id], dtype=np.float64)
             cube_rot = np.array(data.body_xmat[env.cube_body_id], dtype=np.float64).reshape(3, 3)
             table_z = float(env.model.mujoco_arena.table_offset[2])
-            width = float(
-                sum(abs(q) for q in data.qpos[env.robots[0]._ref_gripper_joint_pos_indexes["right"]])
-            )
         return position, rotation, cube, cube_rot, table_z, width
 
     def plan(self) -> Intent:

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from robot_adapters.operator_model.intent import R_DOWN, Array, Intent, capped, toward
+from robot_adapters.operator_model.intent import R_DOWN, Array, Intent, capped, robosuite_hand, toward
 from robot_adapters.operator_model.person import IntentParams
 from robot_adapters.rotations import matrix_to_axis_angle, rot_z, yaw_of_matrix
 
@@ -43,7 +43,7 @@ _STALL_RADIUS = 4.0  # ... within this many of their tolerances
 
 
 class _RobosuiteIntent:
-    """Reads the end effector and the gripper opening of a ``MujocoAdapter``'s robosuite env."""
+    """Shared by the robosuite planners: phases, the stall rule, the dwell and the wrist's rotation."""
 
     def __init__(self, adapter: Any, params: IntentParams, control_rate_hz: float = 30.0) -> None:
         self.adapter = adapter
@@ -76,17 +76,6 @@ class _RobosuiteIntent:
         stalled = self._stalled_ticks >= round(_STALL_S * self.rate_hz) and distance < _STALL_RADIUS * tol_m
         return distance < tol_m or stalled
 
-    def _eef(self) -> tuple[Array, Array, float]:
-        """(position (3,), rotation (3, 3), finger opening [m]); call with the adapter's lock."""
-        env = self.adapter.env
-        data = env.sim.data
-        robot = env.robots[0]
-        site = robot.eef_site_id["right"]
-        position = np.array(data.site_xpos[site], dtype=np.float64)
-        rotation = np.array(data.site_xmat[site], dtype=np.float64).reshape(3, 3)
-        width = float(sum(abs(q) for q in data.qpos[robot._ref_gripper_joint_pos_indexes["right"]]))
-        return position, rotation, width
-
     def _dwelt(self) -> bool:
         """Count a tick of holding the gripper closed; True once the person's dwell has passed."""
         self._dwell_ticks += 1
@@ -106,7 +95,7 @@ class PickPlaceIntent(_RobosuiteIntent):
         """End effector, opening, the table's height, the can and the person's drop point."""
         env = self.adapter.env
         with self.adapter.lock:
-            position, rotation, width = self._eef()
+            position, rotation, width = robosuite_hand(env)
             obj = env.objects[env.object_id]
             can = np.array(env.sim.data.body_xpos[env.obj_body_id[obj.name]], dtype=np.float64)
             quadrant = np.array(env.target_bin_placements[env.object_id], dtype=np.float64)
@@ -160,7 +149,7 @@ class DoorIntent(_RobosuiteIntent):
     def _scene(self) -> tuple[Array, Array, float, Array, Array, Array, Array, bool]:
         env = self.adapter.env
         with self.adapter.lock:
-            position, rotation, width = self._eef()
+            position, rotation, width = robosuite_hand(env)
             data = env.sim.data
             handle = np.array(data.site_xpos[env.door_handle_site_id], dtype=np.float64)
             handle_rot = np.array(data.site_xmat[env.door_handle_site_id], dtype=np.float64).reshape(3, 3)
