@@ -106,19 +106,31 @@ def diagnostics(out: Path) -> dict[str, float]:
     from server.core.episode_reader import iter_episodes
 
     conf, sim, mag = [], [], []
+    groups: dict[int, dict[str, list[float]]] = {}
     for episode in iter_episodes(out, images=False):
         flags = np.asarray(episode.columns["intervening"], dtype=bool)  # (T, G)
         on = flags.any(axis=1)
+        similarity = np.asarray(episode.columns["similarity"])
+        alpha = np.asarray(episode.columns["alpha"])
         conf.extend(np.asarray(episode.columns["confidence"])[on].tolist())
-        sim.extend(np.asarray(episode.columns["similarity"])[flags].tolist())
+        sim.extend(similarity[flags].tolist())
         mag.extend(np.asarray(episode.columns["magnitude"])[flags].tolist())
+        for g in range(flags.shape[1]):
+            part = groups.setdefault(g, {"similarity": [], "alpha": []})
+            part["similarity"].extend(similarity[flags[:, g], g].tolist())
+            part["alpha"].extend(alpha[flags[:, g], g].tolist())
     nan = float("nan")
-    return {
+    result = {
         "confidence_median": float(np.median(conf)) if conf else nan,
         "confidence_p90": float(np.percentile(conf, 90)) if conf else nan,
         "similarity_mean": float(np.mean(sim)) if sim else nan,
         "magnitude_mean": float(np.mean(mag)) if mag else nan,
     }
+    for g, part in sorted(groups.items()):  # per DoF group: share of the controlled ticks, S, alpha
+        result[f"group{g}_ticks"] = float(len(part["alpha"]))
+        result[f"group{g}_similarity_mean"] = float(np.mean(part["similarity"])) if part["alpha"] else nan
+        result[f"group{g}_alpha_mean"] = float(np.mean(part["alpha"])) if part["alpha"] else nan
+    return result
 
 
 def probe(

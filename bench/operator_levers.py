@@ -70,7 +70,7 @@ def main() -> int:
         n, mean, sd = fit.alpha_by_mode.get("blendagger", (0, float("nan"), float("nan")))
         rows.append((label, n, mean, sd, diag))
         took = time.monotonic() - started
-        print(f"{label}: alpha {mean:.3f} +/- {sd:.3f} ({n} ticks, {took:.0f} s)", flush=True)
+        print(f"{label}: alpha {mean:.3f} +/- {sd:.3f} ({n} ticks, {took:.0f} s); {diag}", flush=True)
     print("\n| variant (expert group) | alpha during interventions | ticks | C median | S mean | M mean |")
     print("| --- | --- | --- | --- | --- | --- |")
     for label, n, mean, sd, diag in rows:

@@ -65,6 +65,54 @@ def toward(position: Array, waypoint: Array, gain_per_m: float) -> Array:
     return capped((np.asarray(waypoint) - position) * gain_per_m)
 
 
+def funnel_point(position: Array, waypoint: Array, grasp: Array, hover_m: float, radius_m: float) -> Array:
+    """Where a person heads while approaching ``grasp`` from above: ``waypoint``'s horizontal
+    position at a height over the grasp of ``hover_m x min(1, horizontal error / radius_m)``.
+
+    With ``radius_m`` 0 that is the hover height until lined up (a via-point, then a straight
+    descent). With a funnel the descent already starts while the hand is still lining up, as in
+    natural prehension, where the arm's transport and the hand's approach overlap in time
+    (Jeannerod 1984, "The timing of natural prehension movements", J. Motor Behavior 16(3)) and
+    a via-point is passed without stopping (Flash & Hogan 1985).
+    """
+    error = float(np.linalg.norm(np.asarray(grasp)[:2] - position[:2]))
+    share = 1.0 if radius_m <= 0 else min(1.0, error / radius_m)
+    return np.array([waypoint[0], waypoint[1], grasp[2] + hover_m * share], dtype=np.float64)
+
+
+def wrapped(angle: float) -> float:
+    """``angle`` in [-pi, pi)."""
+    return float((angle + np.pi) % (2 * np.pi) - np.pi)
+
+
+class GraspYaw:
+    """Which of an object's equivalent grasp yaws (every ``period``) a person aims the wrist at.
+
+    Without look-ahead: the one nearest the wrist's yaw now (the smallest turn). With
+    ``lookahead_s`` > 0 the person extrapolates the wrist's turning over that time and aims for
+    the yaw nearest where it is going, so a wrist already turning towards another valid grasp yaw
+    (the policy's habit, say) is let through instead of turned back. People predict the
+    motion they watch and act on the prediction (Wolpert & Flanagan 2001, "Motor prediction",
+    Curr. Biol. 11(18)), and a cube can be grasped across any pair of faces.
+    """
+
+    def __init__(self, period: float, lookahead_s: float, control_rate_hz: float) -> None:
+        self.period = period
+        self.lookahead_s = lookahead_s
+        self.rate_hz = control_rate_hz
+        self.reset()
+
+    def reset(self) -> None:
+        self._previous: float | None = None
+
+    def target(self, object_yaw: float, wrist_yaw: float) -> float:
+        """The grasp yaw to aim for, within ``period / 2`` of the predicted wrist yaw."""
+        turning = 0.0 if self._previous is None else wrapped(wrist_yaw - self._previous) * self.rate_hz
+        self._previous = wrist_yaw
+        predicted = wrist_yaw + turning * self.lookahead_s
+        return object_yaw + self.period * float(np.round((predicted - object_yaw) / self.period))
+
+
 def robosuite_hand(env: Any) -> tuple[Array, Array, float]:
     """(end-effector position (3,), rotation (3, 3), finger opening [m]) of a robosuite env's
     first robot; call with the adapter's lock held."""
@@ -122,6 +170,7 @@ class LiftIntent:
     def reset(self) -> None:
         self.phase = 0
         self._dwell_ticks = 0
+        self._grasp_yaw = GraspYaw(np.pi / 2, self.params.yaw_lookahead_s, self.rate_hz)
 
     def _state(self) -> tuple[Array, Array, Array, Array, float, float]:
         env = self.adapter.env
@@ -137,8 +186,10 @@ class LiftIntent:
         p = self.params
         position, rotation, cube, cube_rot, table_z, width = self._state()
         grasp = cube + np.array([0.0, 0.0, p.grasp_offset_m])
-        above = grasp + np.array([0.0, 0.0, p.hover_m])
-        line_up = above + np.array([*p.approach_offset_m, 0.0])
+        above = funnel_point(position, grasp, grasp, p.hover_m, p.approach_funnel_m)
+        line_up = funnel_point(
+            position, grasp[:2] + p.approach_offset_m, grasp, p.hover_m, p.approach_funnel_m
+        )
         lifted = np.array([grasp[0], grasp[1], table_z + p.lift_height_m])
         tol = p.waypoint_tolerance_m
         waypoints = (line_up, above, grasp, grasp, lifted)
@@ -154,9 +205,8 @@ class LiftIntent:
         twist = np.zeros(6)
         twist[:3] = toward(position, waypoint, p.gain_per_m)
         yaw_now = yaw_of_matrix(rotation @ R_DOWN.T)
-        cube_yaw = yaw_of_matrix(cube_rot)
-        yaw = cube_yaw + (np.pi / 2) * np.round((yaw_now - cube_yaw) / (np.pi / 2))
-        target_rot = rot_z(float(yaw)) @ R_DOWN
+        yaw = self._grasp_yaw.target(yaw_of_matrix(cube_rot), yaw_now)
+        target_rot = rot_z(yaw) @ R_DOWN
         error = matrix_to_axis_angle(np.asarray(target_rot @ rotation.T, dtype=np.float64))
         twist[3:] = capped(error * p.rotation_gain_per_rad)
         gripper = 1.0 if self.phase >= 3 else -1.0

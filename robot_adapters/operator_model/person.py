@@ -41,6 +41,14 @@ class IntentParams:
     """Distance at which the person takes a waypoint as reached [m]."""
     grasp_dwell_s: float = 0.4
     """Time the person holds the gripper closed before lifting [s]."""
+    approach_funnel_m: float = 0.0
+    """Radius of the person's approach funnel over a grasp point [m]: within it they already
+    descend while still lining up, the height over the grasp shrinking with the horizontal
+    error (``intent.funnel_point``). 0: line up at the hover height first, then descend."""
+    yaw_lookahead_s: float = 0.0
+    """How far ahead the person extrapolates the wrist's turning when choosing which of an
+    object's equivalent grasp yaws to aim for [s] (``intent.GraspYaw``). 0: the one nearest the
+    wrist's yaw now."""
 
     def __post_init__(self) -> None:
         _check("hover_m", self.hover_m, 0.02, 0.3)
@@ -50,6 +58,8 @@ class IntentParams:
         _check("rotation_gain_per_rad", self.rotation_gain_per_rad, 0.05, 10.0)
         _check("waypoint_tolerance_m", self.waypoint_tolerance_m, 0.002, 0.1)
         _check("grasp_dwell_s", self.grasp_dwell_s, 0.0, 3.0)
+        _check("approach_funnel_m", self.approach_funnel_m, 0.0, 0.3)
+        _check("yaw_lookahead_s", self.yaw_lookahead_s, 0.0, 2.0)
         if len(self.approach_offset_m) != 2:
             raise OperatorModelError("approach_offset_m needs two values (x, y)")
         for value in self.approach_offset_m:

@@ -10,11 +10,13 @@ Where the means come from (sources in the motor, adaptation and decision modules
 more variable ones for novices (McRuer & Jex 1967; Luce 1986); neuromuscular lag about 0.1 s
 (McRuer et al. 1965); about 2-3 corrections per second (Craik 1947; Loram & Lakie 2002);
 force noise CV of 5-15% (Jones, Hamilton & Wolpert 2002), larger for unpractised hands; and
-the preferred deflection and the adaptation rate, which no paper gives for a SpaceMouse, fitted
-to the paper's behaviour statistics (mean alpha during BlenDAgger interventions 0.50 for
-experts and 0.57 for novices; ``bench/operator_calibration.py``,
-``docs/results/operator-calibration.md``). Novices also move one DoF group at a time more
-often, leak more across axes, and take longer to decide.
+the preferred deflection and the adaptation rate, which no paper gives for a SpaceMouse (the
+bisection on the deflection, ``bench/operator_calibration.py``, found alpha flat in it and left
+the literature guesses). The approach funnel and the grasp-yaw look-ahead were fitted jointly
+against the paper's behaviour statistic (mean alpha during BlenDAgger interventions 0.50 for
+experts, 0.57 for novices; ``bench/operator_joint_fit.py``); nothing here was chosen on task
+outcomes (``docs/results/operator-calibration.md``). Novices also move one DoF group at a
+time more often, leak more across axes, and take longer to decide.
 """
 
 from __future__ import annotations
@@ -80,6 +82,10 @@ class GroupSpec:
     rotation_gain_per_rad: Spread
     waypoint_tolerance_m: Spread
     decision: DecisionParams = field(default_factory=DecisionParams)  # shared decision timings
+    # Traits added after the first populations were run are drawn after all the others, so the
+    # people of those runs keep every earlier trait (same seed, same person).
+    approach_funnel_m: Spread = Spread(0.0, 0.0, 0.0, 0.0)
+    yaw_lookahead_s: Spread = Spread(0.0, 0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.p_single_group <= 1.0:
@@ -106,6 +112,9 @@ GROUP_SPECS: Final[dict[str, GroupSpec]] = {
         gain_per_m=Spread(6.0, 1.0, 3.0, 10.0),
         rotation_gain_per_rad=Spread(1.2, 0.25, 0.5, 2.0),
         waypoint_tolerance_m=Spread(0.012, 0.003, 0.006, 0.02),
+        # Fitted jointly against the paper's alpha (bench/operator_joint_fit.py, 2026-12-20).
+        approach_funnel_m=Spread(0.08, 0.02, 0.04, 0.12),
+        yaw_lookahead_s=Spread(1.0, 0.25, 0.5, 1.5),
     ),
     "novice": GroupSpec(
         name="novice",
@@ -127,6 +136,8 @@ GROUP_SPECS: Final[dict[str, GroupSpec]] = {
         rotation_gain_per_rad=Spread(0.9, 0.3, 0.3, 2.0),
         waypoint_tolerance_m=Spread(0.016, 0.004, 0.008, 0.03),
         decision=DecisionParams(min_intervention_s=1.0, release_hold_s=0.4, cooldown_s=1.0),
+        approach_funnel_m=Spread(0.08, 0.02, 0.04, 0.12),  # the joint fit, as for experts
+        yaw_lookahead_s=Spread(1.0, 0.25, 0.5, 1.5),
     ),
 }
 
@@ -172,6 +183,8 @@ def sample_person(spec: GroupSpec | str, index: int, seed: int = 0) -> PersonPar
         decision_time_s=s.decision_time_s.sample(rng),
         divergence_threshold=s.divergence_threshold.sample(rng),
     )
+    intent = replace(intent, approach_funnel_m=s.approach_funnel_m.sample(rng))
+    intent = replace(intent, yaw_lookahead_s=s.yaw_lookahead_s.sample(rng))
     return PersonParams(f"{group.name}-{seed}-{index}", group.name, intent, motor, adaptation, decision)
 
 

@@ -25,7 +25,15 @@ from typing import Any
 
 import numpy as np
 
-from robot_adapters.operator_model.intent import R_DOWN, Array, Intent, capped, robosuite_hand, toward
+from robot_adapters.operator_model.intent import (
+    R_DOWN,
+    Array,
+    Intent,
+    capped,
+    funnel_point,
+    robosuite_hand,
+    toward,
+)
 from robot_adapters.operator_model.person import IntentParams
 from robot_adapters.rotations import matrix_to_axis_angle, rot_z, yaw_of_matrix
 
@@ -111,8 +119,10 @@ class PickPlaceIntent(_RobosuiteIntent):
         position, rotation, width, table_z, can, drop = self._scene()
         bin_z = float(drop[2])
         grasp = can + np.array([0.0, 0.0, p.grasp_offset_m])
-        above = grasp + np.array([0.0, 0.0, p.hover_m])
-        line_up = above + np.array([*p.approach_offset_m, 0.0])
+        above = funnel_point(position, grasp, grasp, p.hover_m, p.approach_funnel_m)
+        line_up = funnel_point(
+            position, grasp[:2] + p.approach_offset_m, grasp, p.hover_m, p.approach_funnel_m
+        )
         carry_z = max(table_z + p.lift_height_m, bin_z + _MIN_CARRY_OVER_BIN_M)
         lifted = np.array([position[0], position[1], carry_z]) if self.phase == 4 else grasp
         over_bin = np.array([drop[0], drop[1], carry_z])
@@ -163,8 +173,10 @@ class DoorIntent(_RobosuiteIntent):
         p = self.params
         position, rotation, width, handle, handle_rot, anchor, axis, opened = self._scene()
         grasp = handle - handle_rot[:, 0] * _HANDLE_GRASP_ALONG_M + np.array([0.0, 0.0, p.grasp_offset_m])
-        above = grasp + np.array([0.0, 0.0, p.hover_m])
-        line_up = above + np.array([*p.approach_offset_m, 0.0])
+        above = funnel_point(position, grasp, grasp, p.hover_m, p.approach_funnel_m)
+        line_up = funnel_point(
+            position, grasp[:2] + p.approach_offset_m, grasp, p.hover_m, p.approach_funnel_m
+        )
         radius = grasp - anchor
         radius[2] = 0.0
         tangent = np.cross(axis, radius)
