@@ -127,7 +127,7 @@ GROUP_SPECS: Final[dict[str, GroupSpec]] = {
         leakage=Spread(0.10, 0.03, 0.02, 0.2),
         adaptation_up_rate_per_s=Spread(2.0, 0.7, 0.3, 5.0),
         decision_time_s=Spread(0.45, 0.12, 0.15, 0.9),
-        divergence_threshold=Spread(0.55, 0.1, 0.3, 0.85),
+        divergence_threshold=Spread(0.70, 0.1, 0.3, 0.85),  # the joint fit (was 0.55, a guess)
         p_single_group=0.5,
         hover_m=Spread(0.10, 0.025, 0.05, 0.16),
         approach_offset_m=Spread(0.0, 0.025, -0.06, 0.06),
@@ -136,7 +136,7 @@ GROUP_SPECS: Final[dict[str, GroupSpec]] = {
         rotation_gain_per_rad=Spread(0.9, 0.3, 0.3, 2.0),
         waypoint_tolerance_m=Spread(0.016, 0.004, 0.008, 0.03),
         decision=DecisionParams(min_intervention_s=1.0, release_hold_s=0.4, cooldown_s=1.0),
-        approach_funnel_m=Spread(0.08, 0.02, 0.04, 0.12),  # the joint fit, as for experts
+        approach_funnel_m=Spread(0.12, 0.03, 0.06, 0.18),  # the joint fit
         yaw_lookahead_s=Spread(1.0, 0.25, 0.5, 1.5),
     ),
 }
