@@ -13,10 +13,11 @@ coordination of arm movements", J. Neurosci. 5(7); Fitts (1954), J. Exp. Psychol
 
 Planners: :class:`LiftIntent` (MuJoCo Lift: line up beside-above the cube, over it, descend,
 close, lift), :class:`FakeReachIntent` (the fake adapter's reach-and-close task),
-:mod:`~robot_adapters.operator_model.task_intents`' ``PickPlaceIntent`` and ``DoorIntent``
-and, for the task without a planner of its own yet (cupboard_stowing), :class:`ExpertIntent`,
-which follows the scripted expert's plan: that one *is* the demos' expert, and says so in
-``name``. :func:`~robot_adapters.operator_model.planners.make_intent` picks by task.
+:mod:`~robot_adapters.operator_model.task_intents`' ``PickPlaceIntent`` and ``DoorIntent``,
+:mod:`~robot_adapters.operator_model.cupboard_intent`'s ``CupboardIntent`` and, for any other
+task, :class:`ExpertIntent`, which follows the scripted expert's plan: that one *is* the demos'
+expert, and says so in ``name``. :func:`~robot_adapters.operator_model.planners.make_intent`
+picks by task.
 """
 
 from __future__ import annotations
