@@ -14,8 +14,10 @@ from robot_adapters.operator_model.task_intents import DoorIntent, PickPlaceInte
 
 
 def make_intent(adapter: Any, params: IntentParams, control_rate_hz: float = 30.0) -> IntentSource:
-    """The person's planner for the adapter's task (a connected adapter); the scripted expert's
-    plan (:class:`ExpertIntent`, which says so in its name) where the task has no planner yet."""
+    """The person's planner for the adapter's task (a connected adapter): the fake robot's reach,
+    Lift, PickPlaceCan, Door or CupboardStowing
+    (:class:`~robot_adapters.operator_model.cupboard_intent.CupboardIntent`); for any other
+    robosuite task the scripted expert's plan (:class:`ExpertIntent`, which says so in its name)."""
     from robot_adapters.fake import FakeAdapter
 
     if isinstance(adapter, FakeAdapter):
@@ -27,6 +29,10 @@ def make_intent(adapter: Any, params: IntentParams, control_rate_hz: float = 30.
         return PickPlaceIntent(adapter, params, control_rate_hz)
     if task == "door":
         return DoorIntent(adapter, params, control_rate_hz)
+    if task == "cupboard_stowing":  # its module imports robosuite (the cupboard's geometry)
+        from robot_adapters.operator_model.cupboard_intent import CupboardIntent
+
+        return CupboardIntent(adapter, params, control_rate_hz)
     from robot_adapters.expert_registry import make_expert
 
     return ExpertIntent(make_expert(adapter))
