@@ -50,8 +50,9 @@ def test_a_persons_own_plan_stows_the_can_and_is_not_the_experts(
         if cupboard.progress().success and plan.phase == LAST_PHASE:
             break
     assert cupboard.progress().success
-    assert sorted(set(phases)) == list(range(LAST_PHASE + 1))  # every step of the plan, to the last
-    assert np.mean(gaps) > 0.2  # its own waypoints and gains, not the demos' expert
+    # Every step of the plan, to the last (lining up over the handle, 0, may be passed at once).
+    assert set(phases) >= set(range(1, LAST_PHASE + 1)) and intent.phase == LAST_PHASE
+    assert np.mean(gaps) > 0.3  # its own waypoints and gains, not the demos' expert
 
 
 def _scene(door_rad: float, hand: tuple[float, ...], width: float, can: tuple[float, ...]) -> _Scene:
