@@ -18,8 +18,8 @@ from __future__ import annotations
 import numpy as np
 
 from robot_adapters import cupboard_env as cb
-from robot_adapters.experts import NEUTRAL_YAW, R_DOWN, Array, ScriptedExpert, nearest_yaw
-from robot_adapters.rotations import rot_z, yaw_of_matrix
+from robot_adapters.experts import NEUTRAL_YAW, R_DOWN, Array, ScriptedExpert
+from robot_adapters.rotations import nearest_yaw, rot_z, yaw_of_matrix
 
 _T = cb.WALL_M
 _HINGE_LOCAL = np.array([-cb.DEPTH_M / 2 - _T - cb.DOOR_GAP_M, cb.WIDTH_M / 2 + _T, 0.0])  # cupboard frame

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from robot_adapters.rotations import matrix_to_axis_angle, rot_z, yaw_of_matrix
+from robot_adapters.rotations import matrix_to_axis_angle, nearest_yaw, rot_z, yaw_of_matrix
 from server.core.policy import ActionChunk, Observation, Policy, PolicySpec
 
 Array = npt.NDArray[Any]
@@ -56,11 +56,6 @@ def servo(
     )
     action[6] = gripper
     return action
-
-
-def nearest_yaw(target: float, current: float, period: float) -> float:
-    """The yaw ``target + k * period`` closest to ``current``."""
-    return float(target + period * np.round((current - target) / period))
 
 
 class ScriptedExpert(Policy):

@@ -89,3 +89,8 @@ def rot_z(yaw: float) -> FloatArray:
 
 def yaw_of_matrix(m: FloatArray) -> float:
     return float(np.arctan2(m[1, 0], m[0, 0]))
+
+
+def nearest_yaw(target: float, current: float, period: float) -> float:
+    """The yaw ``target + k * period`` closest to ``current`` (an object's equivalent grasp yaws)."""
+    return float(target + period * np.round((current - target) / period))

@@ -37,7 +37,7 @@ import numpy as np
 from robot_adapters import cupboard_env as cb
 from robot_adapters.operator_model.intent import R_DOWN, Array, Intent, funnel_point, robosuite_hand, wrapped
 from robot_adapters.operator_model.task_intents import _EMPTY_GRIP_M, _LOST_M, _STALL_S, _RobosuiteIntent
-from robot_adapters.rotations import rot_z, yaw_of_matrix
+from robot_adapters.rotations import nearest_yaw, rot_z, yaw_of_matrix
 
 _T = cb.WALL_M
 _DOOR_WIDTH_M = cb.WIDTH_M + 2 * _T
@@ -173,7 +173,7 @@ class CupboardIntent(_RobosuiteIntent):
         turn = _TURN_WITH_DOOR if self.phase <= 4 else 1.0 if self.phase >= 17 else 0.0
         yaw = s.cupboard_yaw + np.pi / 2 - turn * s.door_rad
         now = yaw_of_matrix(s.rotation @ R_DOWN.T)
-        return float(yaw + np.pi * np.round((now - yaw) / np.pi))
+        return nearest_yaw(yaw, now, np.pi)
 
     def _update_phase(self, s: _Scene, waypoints: tuple[Array, ...]) -> None:
         p, pos, phase = self.params, s.position, self.phase

@@ -28,7 +28,7 @@ import numpy as np
 import numpy.typing as npt
 
 from robot_adapters.operator_model.person import IntentParams
-from robot_adapters.rotations import matrix_to_axis_angle, rot_z, yaw_of_matrix
+from robot_adapters.rotations import matrix_to_axis_angle, nearest_yaw, rot_z, yaw_of_matrix
 
 Array = npt.NDArray[np.float64]
 R_DOWN = np.diag([1.0, -1.0, -1.0])  # gripper pointing down (robosuite's Panda)
@@ -111,7 +111,7 @@ class GraspYaw:
         turning = 0.0 if self._previous is None else wrapped(wrist_yaw - self._previous) * self.rate_hz
         self._previous = wrist_yaw
         predicted = wrist_yaw + turning * self.lookahead_s
-        return object_yaw + self.period * float(np.round((predicted - object_yaw) / self.period))
+        return nearest_yaw(object_yaw, predicted, self.period)
 
 
 def robosuite_hand(env: Any) -> tuple[Array, Array, float]:

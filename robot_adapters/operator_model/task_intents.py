@@ -35,7 +35,7 @@ from robot_adapters.operator_model.intent import (
     toward,
 )
 from robot_adapters.operator_model.person import IntentParams
-from robot_adapters.rotations import matrix_to_axis_angle, rot_z, yaw_of_matrix
+from robot_adapters.rotations import matrix_to_axis_angle, nearest_yaw, rot_z, yaw_of_matrix
 
 _EMPTY_GRIP_M = 0.002  # finger opening below this: closed on nothing
 # People lift a can clear of the bins' walls whatever their habit: held at its middle, the can
@@ -198,8 +198,7 @@ class DoorIntent(_RobosuiteIntent):
         # one of the two equivalent ones nearer the hand's yaw now.
         normal = handle_rot[:, 1]
         yaw_now = yaw_of_matrix(rotation @ R_DOWN.T)
-        yaw = float(np.arctan2(normal[1], normal[0]) + np.pi / 2)
-        yaw += np.pi * np.round((yaw_now - yaw) / np.pi)
+        yaw = nearest_yaw(float(np.arctan2(normal[1], normal[0]) + np.pi / 2), yaw_now, np.pi)
         twist[3:] = self._rotate(rotation, rot_z(yaw) @ R_DOWN)
         gripper = 1.0 if 3 <= self.phase <= 4 else -1.0
         return Intent(twist, gripper, position, waypoint, self.phase, tol)
