@@ -78,6 +78,11 @@ _RELEASED_M = 2 * cb.CAN_RADIUS_M + 0.01  # finger opening clear of the can
 _TOLERANCES = {0: 3, 1: 2, 2: 2, 6: 3, 7: 1, 8: 1, 11: 3, 12: 2, 15: 3, 17: 2, 18: 2}
 _VIA = frozenset({0, 4, 5, 6, 10, 11, 15, 16})  # passed at speed (see the module docstring)
 _CARRYING = frozenset({10, 11, 12, 13})
+# The plan's sub-goals, as (first phase, the phase whose waypoint ends it): open the door, reach
+# the can, grasp it, carry it in, let go and back out, shut the door. A person hands back after
+# one (``decision.py``), not at each of the 21 steps' via-points: released at every step, the
+# policy took over between the via-points and the person had to take over again each time.
+_STAGES = ((0, 3), (4, 8), (9, 9), (10, 13), (14, 15), (16, 19))
 
 
 class _Scene(NamedTuple):
@@ -237,4 +242,6 @@ class CupboardIntent(_RobosuiteIntent):
             twist[:3] = error / distance * min(1.0, p.gain_per_m * (distance + ahead))
         twist[3:] = self._rotate(s.rotation, rot_z(self._hand_yaw(s)) @ R_DOWN)
         gripper = -1.0 if 5 <= self.phase <= 8 or self.phase in (14, 15) else 1.0
-        return Intent(twist, gripper, pos, waypoint, self.phase, p.waypoint_tolerance_m)
+        stage = max(i for i, (first, _) in enumerate(_STAGES) if self.phase >= first)
+        goal = waypoints[_STAGES[stage][1]]
+        return Intent(twist, gripper, pos, waypoint, self.phase, p.waypoint_tolerance_m, stage, goal)

@@ -8,7 +8,8 @@ motion from the person's intended motion,
     d_t = |intent_t - executed_t| / max(|intent_t|, 0.25),
 
 smoothed by an EMA (a leaky accumulator); the person acts once the EMA has stayed above
-``divergence_threshold`` for ``decision_time_s``, or once the robot has barely moved while the
+``divergence_threshold`` (or the robot's gripper command has been clearly opposite to the one
+they want) for ``decision_time_s``, or once the robot has barely moved while the
 person wants motion for ``stall_s``. Accumulate-to-bound decisions: Ratcliff (1978), "A theory of
 memory retrieval", Psychol. Rev. 85 (drift diffusion); Carpenter & Williams (1995), "Neural
 computation of log likelihood in control of saccadic eye movements", Nature 377 (LATER).
@@ -16,7 +17,9 @@ Monitoring automation and stepping in when it drifts: Lee & See (2004), "Trust i
 Human Factors 46; Parasuraman & Riley (1997), Human Factors 39.
 
 **Let go.** The release rule reads only the *task state* against the intent: the person's
-current waypoint, the distance of the end effector to it, and the plan's phase. At onset it
+current waypoint, the distance of the end effector to it, and the plan's phase (for a plan that
+groups its steps into stages, as cupboard stowing's does, the stage and where it ends: a person
+hands back after a sub-goal, not at every via-point). At onset it
 notes the phase and the distance D0; it lets go once the plan's phase has advanced, or the
 distance is at most ``release_fraction`` x D0 (or within the waypoint tolerance), for
 ``release_hold_s``, after at least ``min_intervention_s``; and always after
@@ -44,6 +47,10 @@ from robot_adapters.operator_model.person import DecisionParams
 Array = npt.NDArray[np.float64]
 _WANTS_MOTION = 0.2  # intended speed (normalised) above which a motionless robot is a stall
 _MOVING = 0.05  # executed speed (normalised) above which the robot is moving
+# The robot's gripper command this far on the other side from the person's wish (opening while
+# they want it closed, or holding on while they want it to let go) is divergence too: a person
+# with nothing to move but the fingers (letting go of a can inside the cupboard) steps in then.
+_GRIPPER_OPPOSED = 0.5
 
 
 class DecisionInputs(NamedTuple):
@@ -52,9 +59,11 @@ class DecisionInputs(NamedTuple):
     intent_twist: Array  # (6,) the person's intended motion now
     executed: Array  # (6,) the arm action the robot executed last tick (read only while hands off)
     position_m: Array  # (3,) the end effector's position
-    waypoint_m: Array  # (3,) the person's current waypoint
-    phase: int  # index of the plan's phase (increases as the task progresses)
+    waypoint_m: Array  # (3,) the person's current waypoint (or where their current stage ends)
+    phase: int  # index of the plan's phase or stage (increases as the task progresses)
     tolerance_m: float  # the person's waypoint tolerance
+    intent_gripper: float = 0.0  # -1 open, +1 closed: what the person wants the fingers to do
+    executed_gripper: float = 0.0  # the gripper action the robot executed last tick
 
 
 def divergence(intent: npt.ArrayLike, executed: npt.ArrayLike) -> float:
@@ -108,7 +117,8 @@ class InterventionDecision:
         wants = float(np.linalg.norm(inputs.intent_twist[:6])) > _WANTS_MOTION
         moving = float(np.linalg.norm(inputs.executed[:6])) > _MOVING
         self._stall_ticks = self._stall_ticks + 1 if wants and not moving else 0
-        diverged = self._ema > p.divergence_threshold
+        gripper_opposed = inputs.intent_gripper * inputs.executed_gripper < -_GRIPPER_OPPOSED
+        diverged = self._ema > p.divergence_threshold or gripper_opposed
         stalled = self._stall_ticks >= self._ticks(p.stall_s)
         self._trigger_ticks = self._trigger_ticks + 1 if (diverged or stalled) else 0
         if self._trigger_ticks > self._ticks(p.decision_time_s):

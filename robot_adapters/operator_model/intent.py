@@ -43,6 +43,11 @@ class Intent(NamedTuple):
     waypoint_m: Array  # (3,) the waypoint the person is heading for
     phase: int  # index of the plan's step (increases as the task progresses)
     tolerance_m: float  # distance at which the person takes the waypoint as reached
+    # A plan of many steps groups them into stages, each a sub-goal (open the door, stow the can):
+    # the decision to let go then reads the stage and where it ends, so a person does not hand
+    # back at every via-point. None: every step is its own stage, ending at its waypoint.
+    stage: int | None = None
+    stage_goal_m: Array | None = None  # (3,) where the stage ends
 
 
 class IntentSource(Protocol):

@@ -86,7 +86,9 @@ class SimulatedPerson:
 
     def step(self, executed: npt.ArrayLike) -> OperatorInput:
         """React to the action the robot executed last tick; return the device state now."""
-        executed_arm = np.asarray(executed, dtype=np.float64)[:6]
+        executed_all = np.asarray(executed, dtype=np.float64)
+        executed_arm = executed_all[:6]
+        executed_gripper = float(executed_all[6]) if executed_all.size > 6 else 0.0
         intent = self.intent.plan()
         self.last_intent = intent
         self._grippers.append(intent.gripper)
@@ -96,9 +98,11 @@ class SimulatedPerson:
                 intent.twist,
                 executed_arm,
                 intent.position_m,
-                intent.waypoint_m,
-                intent.phase,
+                intent.waypoint_m if intent.stage_goal_m is None else intent.stage_goal_m,
+                intent.phase if intent.stage is None else intent.stage,
                 intent.tolerance_m,
+                intent.gripper,
+                executed_gripper,
             )
         )
         if self.intervening and not was:

@@ -20,9 +20,11 @@ through the browser) and estimates, per the operator model's mechanisms
   few ticks where a new correction starts. Gated episodes as above.
 * **Reaction delay** tau: the person's push responds to how much the robot lagged their
   command tau ago (adaptation). With l_t = 1 - (e_t . h_t) / |h_t|^2 and g_t = log |u_t|, tau
-  is the lag L >= 1 tick maximising corr(l_{t-L}, g_{t+1} - g_t) within interventions. Needs
-  episodes where the robot does not simply follow (blended ones): under a gated method l is
-  about 0 throughout and the delay is reported as not identifiable. A closed-loop estimate:
+  is the lag L >= 1 tick maximising corr(l_{t-L}, g_{t+1} - g_t) within interventions, leaving
+  out the ticks where g jumps (a new intermittent correction, not the adaptation:
+  ``_without_jumps``). Needs episodes where the robot does not simply follow (blended ones):
+  under a gated method l is about 0 throughout and the delay is reported as not identifiable.
+  A closed-loop estimate:
   ``docs/results/operator-calibration.md`` states its error on synthetic people.
 * **Behaviour statistics**: alpha during interventions (mean, SD; the paper's 0.50 +/- 0.32)
   and responsiveness (median onset-to-match time, ``server.analysis.responsiveness``), per mode.
@@ -173,10 +175,7 @@ def fit_noise(onsets: Sequence[_Onsets], a: float, config: FitConfig) -> float |
 
 def fit_delay(onsets: Sequence[_Onsets], a: float, config: FitConfig, dt_s: float) -> float | None:
     """tau [s] from the push's response to the robot's lag (module docstring), or None."""
-    pairs: dict[int, tuple[list[float], list[float]]] = {
-        L: ([], []) for L in range(1, config.max_delay_ticks + 1)
-    }
-    lag_values: list[float] = []
+    series: list[tuple[FloatArray, FloatArray]] = []
     for o in onsets:
         for run in o.runs:
             u = invert_lag(o.human, run, a)
@@ -187,24 +186,54 @@ def fit_delay(onsets: Sequence[_Onsets], a: float, config: FitConfig, dt_s: floa
             lag = np.where(ok, 1.0 - np.einsum("ta,ta->t", e, h) / np.where(ok, h_sq, 1.0), np.nan)
             push = np.full(run.length, np.nan)
             push[:-1] = np.diff(np.log(np.where(ok, size, np.nan)))
-            lag_values.extend(lag[np.isfinite(lag)].tolist())
-            for L, (xs, ys) in pairs.items():
-                if run.length <= L + 1:
-                    continue
-                x, y = lag[:-L], push[L:]
-                good = np.isfinite(x) & np.isfinite(y)
-                xs.extend(x[good].tolist())
-                ys.extend(y[good].tolist())
-    if len(lag_values) < config.min_ticks or float(np.std(lag_values)) < 0.02:
+            series.append((lag, push))
+    return delay_from_series(series, config, dt_s)
+
+
+def delay_from_series(
+    series: Sequence[tuple[FloatArray, FloatArray]], config: FitConfig, dt_s: float
+) -> float | None:
+    """tau [s]: the L maximising corr(lag_{t-L}, push_t) over runs of (lag_t, push_t), or None.
+
+    ``push_t`` is g_{t+1} - g_t (NaN where undefined); pairs never cross runs."""
+    lag_values = np.concatenate([lag[np.isfinite(lag)] for lag, _ in series]) if series else np.zeros(0)
+    if lag_values.size < config.min_ticks or float(np.std(lag_values)) < 0.02:
         return None
     scores = {}
-    for L, (xs, ys) in pairs.items():
-        if len(xs) >= config.min_ticks and np.std(xs) > 0 and np.std(ys) > 0:
-            scores[L] = float(np.corrcoef(xs, ys)[0, 1])
+    for L in range(1, config.max_delay_ticks + 1):
+        xs = [lag[:-L] for lag, _ in series if lag.size > L + 1]
+        ys = [push[L:] for lag, push in series if lag.size > L + 1]
+        if not xs:
+            continue
+        x, y = np.concatenate(xs), np.concatenate(ys)
+        good = np.isfinite(x) & np.isfinite(y)
+        x, y = _without_jumps(x[good], y[good])
+        if x.size >= config.min_ticks and np.std(x) > 0 and np.std(y) > 0:
+            scores[L] = float(np.corrcoef(x, y)[0, 1])
     if not scores:
         return None
     best = max(scores, key=lambda L: scores[L])
     return best * dt_s if scores[best] > 0 else None
+
+
+def _without_jumps(lag: FloatArray, push: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """The (lag, push) pairs without the pushes that are jumps: |push - median| > 4 robust SDs.
+
+    The adaptation changes log |u| by a few per cent a tick; a new intermittent correction
+    (a new direction, a newly drawn deflection, a new intended speed) changes it by tens of per
+    cent at once, for reasons the robot's lag did not cause. On long tasks those jumps are
+    many, and with them in, the correlation's peak moved by 0.1-0.4 s (cupboard stowing and
+    Lift population runs, ``docs/results/operator-calibration.md``). The MAD scale
+    (1.4826 x median absolute deviation) is set by the adaptation ticks, so the cut keeps them.
+    """
+    if push.size == 0:
+        return lag, push
+    centre = float(np.median(push))
+    scale = 1.4826 * float(np.median(np.abs(push - centre)))
+    if scale <= 0.0:
+        return lag, push
+    keep = np.abs(push - centre) <= 4.0 * scale
+    return lag[keep], push[keep]
 
 
 def deflection_summary(

@@ -191,3 +191,71 @@ def test_the_scripted_operator_stays_the_default_and_one_object_across_episodes(
     assert isinstance(first, SimulatedOperator) and choice.for_episode(1, 101) is first
     assert first.profile.reaction_delay_s == 0.6  # the old novice preset
     assert choice.metadata(first) == {}
+
+
+def test_a_gripper_doing_the_opposite_of_the_persons_wish_makes_them_step_in() -> None:
+    """Nothing to move but the fingers (letting go of the can inside the cupboard): a robot still
+    holding on is divergence; a gripper command on the wished side, or undecided, is not."""
+
+    def first_onset(intent_gripper: float, executed_gripper: float) -> int | None:
+        decision = InterventionDecision(DecisionParams(), RATE_HZ)
+        for tick in range(60):
+            still = DecisionInputs(np.zeros(6), np.zeros(6), np.zeros(3), np.zeros(3), 0, 0.01,
+                                   intent_gripper, executed_gripper)  # fmt: skip
+            if decision.update(still):
+                return tick
+        return None
+
+    onset = first_onset(-1.0, 1.0)  # wants it open, the robot keeps it closed
+    assert onset is not None and onset >= round(DecisionParams().decision_time_s * RATE_HZ)
+    assert first_onset(1.0, -0.9) is not None
+    assert first_onset(-1.0, -1.0) is None and first_onset(1.0, 0.9) is None
+    assert first_onset(-1.0, 0.3) is None  # not clearly opposite
+
+
+def test_a_plan_in_stages_is_handed_back_after_a_stage_not_at_every_step() -> None:
+    """A person whose plan groups its steps into stages lets go after a stage: reaching a
+    via-point (the step advances) does not end the intervention. Without stages, it does."""
+    from robot_adapters.operator_model import Intent
+
+    class ViaPoints:
+        """Four steps along x (a via-point every 5 cm); stage 0 ends at the last, 20 cm."""
+
+        name = "via-points"
+
+        def __init__(self, staged: bool) -> None:
+            self.staged, self.x = staged, 0.0
+
+        def reset(self) -> None:
+            self.x = 0.0
+
+        def plan(self) -> Intent:
+            step = min(int(self.x / 0.05), 3)
+            twist = np.array([0.8, 0.0, 0.0, 0.0, 0.0, 0.0])
+            waypoint = np.array([0.05 * (step + 1), 0.0, 0.0])
+            goal = np.array([0.2, 0.0, 0.0]) if self.staged else None
+            stage = (0 if self.x < 0.2 else 1) if self.staged else None
+            return Intent(twist, -1.0, np.array([self.x, 0.0, 0.0]), waypoint, step, 0.01, stage, goal)
+
+    def hand_at_release(staged: bool) -> list[float]:
+        plan = ViaPoints(staged)
+        operator = SimulatedPerson(plan, sample_person("expert", 0), RATE_HZ, seed=0)
+        drift = np.array([0.0, 0.8, 0.0, 0.0, 0.0, 0.0, -1.0])
+        executed, released, was = drift, [], False
+        for _ in range(600):
+            command = operator.step(executed)
+            if operator.intervening:
+                plan.x = min(plan.x + 0.002, 0.25)  # the person's push moves the hand along x
+                executed = np.array([*command.twist, -1.0])
+            else:
+                executed = drift  # the policy drifts sideways and makes no progress
+            if was and not operator.intervening:
+                released.append(plan.x)
+            was = operator.intervening
+        return released
+
+    unstaged, staged = hand_at_release(False), hand_at_release(True)
+    assert unstaged and unstaged[0] < 0.1, unstaged  # handed back at the first or second via-point
+    # With stages: once most of the stage was done (the release fraction of its distance left).
+    release_fraction = DecisionParams().release_fraction
+    assert staged and staged[0] >= 0.2 * (1 - release_fraction) - 0.01, staged

@@ -101,3 +101,27 @@ def test_each_participant_is_fitted_on_their_own_episodes(episodes: Path, tmp_pa
         assert fit["n_episodes"] == 4 and not any("pooled" in note for note in fit["notes"])
         assert abs(fit["reaction_delay_s"] - person.motor.reaction_delay_s) <= 0.1
         assert fit["lag_time_constant_s"] == pytest.approx(person.motor.lag_time_constant_s, rel=0.3)
+
+
+def test_the_delay_ignores_the_jumps_of_new_corrections(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The adaptation moves log|u| by a few per cent a tick, ``delay`` ticks after the robot's lag;
+    a new intermittent correction jumps it by tens of per cent, here tied to the lag at another
+    delay (as a new intended speed is on a long task). The fit finds the adaptation's delay."""
+    from server.analysis import operator_fit
+
+    rng = np.random.default_rng(0)
+    delay, jump_delay, n = 7, 15, 600
+    series = []
+    for _ in range(12):
+        lag = np.convolve(rng.normal(0.0, 1.0, n + 40), np.ones(5) / 5, mode="same")[20:-20]  # smooth
+        push = np.full(n, np.nan)
+        push[delay:] = 0.02 * lag[:-delay] + rng.normal(0.0, 0.01, n - delay)
+        jumps = rng.choice(np.arange(jump_delay, n - 1), size=n // 15, replace=False)
+        push[jumps] += 0.6 * lag[jumps - jump_delay]
+        push[-1] = np.nan
+        series.append((lag, push))
+    config = operator_fit.FitConfig()
+    assert operator_fit.delay_from_series(series, config, 1 / 30) == pytest.approx(delay / 30)
+    # With the jumps kept the estimate is the jumps' delay: what the test above guards against.
+    monkeypatch.setattr(operator_fit, "_without_jumps", lambda lag, push: (lag, push))
+    assert operator_fit.delay_from_series(series, config, 1 / 30) == pytest.approx(jump_delay / 30)
