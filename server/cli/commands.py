@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import urlparse
 
+from server.cli.ports import ports_problem
 from server.cli.process_group import exit_on_signals
 from server.cli.serve_args import ServeCommand, UpCommand, parse_station_command
 from server.cli.station_file import StationFileError
@@ -76,6 +77,15 @@ def _up(command: UpCommand) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     setup = command.setup
     var_dir: Path = setup.server.var_dir
+    listeners = {"port": setup.server.port, "scene_view_port": setup.server.scene_view_port}
+    if setup.policy == "worker":
+        listeners["worker_port"] = command.worker_port  # the worker binds 127.0.0.1
+    problem = ports_problem(setup.server.host, listeners, movable=("scene_view_port",))
+    if problem is None and setup.policy == "worker" and setup.server.host != "127.0.0.1":
+        problem = ports_problem("127.0.0.1", {"worker_port": command.worker_port})
+    if problem is not None:
+        print(f"blendagger up: {problem}", file=sys.stderr)
+        return 2
     if setup.policy != "worker":
         return _run_server(setup, api_key=None)
     if command.checkpoint is None and setup.adapter != "mujoco":
@@ -251,6 +261,11 @@ def _serve(command: ServeCommand) -> int:
         api_key = setup.worker.api_key() if setup.policy == "worker" else None
     except StationSetupError as exc:
         print(f"blendagger serve: {exc}", file=sys.stderr)
+        return 2
+    listeners = {"port": setup.server.port, "scene_view_port": setup.server.scene_view_port}
+    problem = ports_problem(setup.server.host, listeners, movable=("scene_view_port",))
+    if problem is not None:
+        print(f"blendagger serve: {problem}", file=sys.stderr)
         return 2
     if setup.policy == "worker" and setup.worker.url is not None:
         url = urlparse(setup.worker.url)
